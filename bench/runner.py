@@ -51,8 +51,8 @@ from .executors import make_executor
 
 #: bump when the meaning of a results row or of a rendered dataset changes
 RUNNER_VERSION = "3"
-RENDER_VERSION = "2"
-OBSERVE_VERSION = "2"
+RENDER_VERSION = "3"  # 3: the rim ring (dataset.json rim_ring, ring.png)
+OBSERVE_VERSION = "3"  # 3: Observations.rim_ring
 TIMING_COLUMNS = ("time_s", "from_cache")
 
 
@@ -203,10 +203,11 @@ def _halves_diff(method, train_obs, rays) -> dict:
 def run_task(payload: dict) -> dict:
     """One calibration task (module-level so that executors can ship it)."""
     from omnibench.methods import METHODS
+    from omnibench.methods.base import build_method
 
     cls = METHODS.get(payload["method"])
     kwargs = payload.get("method_kwargs", {})
-    method = cls.from_table({"kind": payload["method"], **kwargs}) if kwargs else cls()
+    method = build_method(cls, {"kind": payload["method"], **kwargs})
     return evaluate(method, payload["train"], payload["heldout"], payload["equivalent"], payload.get("rays"),
                     payload.get("maps", False), payload.get("diff", False))
 
@@ -246,7 +247,6 @@ def prepare_datasets(suite, out_dir: Path, cache: Cache, log) -> list[dict]:
     from omnibench.renderers.targets import load_target
 
     s = suite.spec
-    target = load_target(suite.target)
     need_images = any(o["mode"] == "images" for o in suite.observations)
     out = []
     for entry in suite.rigs:
@@ -258,6 +258,7 @@ def prepare_datasets(suite, out_dir: Path, cache: Cache, log) -> list[dict]:
                 out.append({"entry": entry, "rep": rep, "dataset": ds, "key": key("given", digest), "seed": None})
                 continue
             seed = derived_seed(s["seed"], entry.name, rep, "dataset")
+            target = load_target(entry.target or suite.target)
             k = _dataset_key(entry, target, s, suite.pose, seed, need_images)
             folder = cache.dataset_dir(k) or (out_dir / "datasets" / f"{entry.name}-rep{rep}")
             if (folder / "dataset.json").is_file():
@@ -280,6 +281,7 @@ def prepare_datasets(suite, out_dir: Path, cache: Cache, log) -> list[dict]:
 def plan_tasks(suite, datasets: list[dict], cache: Cache, log) -> list[dict]:
     """Observations (cached) and one task per dataset x observation mode x method."""
     from omnibench.methods import METHODS
+    from omnibench.methods.base import build_method
 
     s = suite.spec
     env = environment()
@@ -306,14 +308,15 @@ def plan_tasks(suite, datasets: list[dict], cache: Cache, log) -> list[dict]:
             for name in suite.methods:
                 mspec = suite.method_specs.get(name, {"kind": name, "kwargs": {}})
                 cls = METHODS.get(mspec["kind"])
-                model = (cls.from_table({"kind": mspec["kind"], **mspec["kwargs"]}).model if mspec["kwargs"]
-                         else cls.model)
+                inst = build_method(cls, {"kind": mspec["kind"], **mspec["kwargs"]})
+                model = inst.model
                 sweep = entry.sweep or {}
                 ident = {
                     "suite": suite.name, "rig": entry.name, "rig_kind": entry.kind,
                     "central": entry.central, "method": name, "model": model,
                     "obs_mode": o["mode"], "sigma_px": o["sigma_px"], "repetition": rep,
                     "seed": s["seed"], "dataset_seed": d["seed"], "views": len(ds.views),
+                    "target_kind": ds.target.get("kind", "chessboard"),
                     "views_dropped": len(obs.dropped), "obs_rmse_px": obs_rmse,
                     "rig_fov_deg": rays["fov_deg"] if rays else np.nan,
                     "image_w": ds.image_size[0], "image_h": ds.image_size[1],
@@ -323,17 +326,20 @@ def plan_tasks(suite, datasets: list[dict], cache: Cache, log) -> list[dict]:
                     "split": "main", "cv_train_views": len(train), "cv_subset": 0,
                 }
                 missing = [n for n in getattr(cls, "needs", ()) if n not in obs.priors]
+                # a prior can be present and still unusable (jeng-tsai on a paraboloid): the method says why
+                unusable = None if missing or not hasattr(cls, "priors_unusable") else cls.priors_unusable(obs.priors)
                 if mspec["kind"] not in unavailable:  # e.g. mrcal not installed: asked once per method
                     unavailable[mspec["kind"]] = cls.unavailable() if hasattr(cls, "unavailable") else None
                 absent = unavailable[mspec["kind"]]
-                for split, k, j, tr, he in _splits(suite, cls, entry, rep, len(ds.views), train, held):
+                for split, k, j, tr, he in _splits(suite, name, inst, entry, rep, len(ds.views), train, held):
                     tasks.append({
                         "task_id": key("task", suite.name, entry.name, rep, oi, name, split, k, j),
-                        "ident": {**ident, "split": split, "cv_train_views": k, "cv_subset": j},
+                        "ident": {**ident, "split": split, "cv_train_views": k, "cv_subset": j,
+                                  "train_view_ids": json.dumps([int(i) for i in tr])},
                         "calib_key": key("calib", RUNNER_VERSION, ok_, tr, he, name, mspec, getattr(cls, "version", "1"),
                                          lib_versions, s["projection_diff"] and split == "main"),
-                        "skip": (f"needs {', '.join(missing)}, which this rig cannot supply" if missing
-                                 else absent or None),
+                        "skip": (f"needs {', '.join(missing)}, which this rig or target cannot supply" if missing
+                                 else unusable or absent or None),
                         "payload": {"method": mspec["kind"], "method_kwargs": mspec["kwargs"],
                                     "train": obs.subset(tr), "heldout": obs.subset(he),
                                     "equivalent": ds.equivalent, "rays": rays, "maps": split == "main",
@@ -344,18 +350,25 @@ def plan_tasks(suite, datasets: list[dict], cache: Cache, log) -> list[dict]:
     return tasks
 
 
-def _splits(suite, cls, entry, rep: int, n: int, train: list[int], held: list[int]):
+def _splits(suite, name: str, method, entry, rep: int, n: int, train: list[int], held: list[int]):
     """``(split, k, subset, train, held)``: the main split, then the cross-validation stages.
 
     Stage k calibrates on k of the n views (``subsets`` random draws; one at
-    k = n, with nothing to validate on) and validates on the other n - k.
+    k = n, with nothing to validate on) and validates on the other n - k. The
+    single-image stage (k = 1, for methods whose ``min_views`` allows it)
+    calibrates on every view in turn instead of random draws.
     """
     yield "main", len(train), 0, train, held
     cv = suite.spec["crossval"]
-    if not cv["enabled"]:
+    if (not cv["enabled"] or (cv["rigs"] and entry.name not in cv["rigs"])
+            or (cv["methods"] and name not in cv["methods"])):
         return
-    lo = max(cv["min_views"] or getattr(cls, "min_views", 1), 1)
+    lo = max(cv["min_views"] or getattr(method, "min_views", 1), 1)
     for k in range(n, lo - 1, -1):
+        if k == 1:  # single-image calibration (Gasparini et al. Fig. 4c): every view once, in order
+            for j in range(n):
+                yield "crossval", 1, j, [j], [i for i in range(n) if i != j]
+            continue
         for j in range(1 if k == n else cv["subsets"]):
             perm = np.random.default_rng(derived_seed(suite.spec["seed"], entry.name, rep, "cv", k, j)).permutation(n)
             yield "crossval", k, j, sorted(perm[:k].tolist()), sorted(perm[k:].tolist())
@@ -459,6 +472,10 @@ def run_suite(suite, out_dir, *, quiet: bool = False, jobs: int | None = None, e
         stats["cache_hits"], stats["cache_misses"] = dict(cache.hits), dict(cache.misses)
         df.attrs.update(stats)
         write_results(df, out_dir)
+        if suite.spec.get("unwarp", {}).get("rig"):  # Jeng and Tsai's Figs. 12-13 from the rows just written
+            from .unwarp_step import run_unwarp
+
+            run_unwarp(suite, df, out_dir, log)
         log(f"done: {len(df)} rows, {len(todo)} calibrations run, wall {stats['wall_s']:.1f} s; "
             f"cache hits {cache.hits}, misses {cache.misses}")
         return df

@@ -28,6 +28,12 @@ A suite is TOML::
 
     [suite.crossval]          # optional: calibrate on N, N-1, ... views, 10 random subsets each,
     enabled = true            # validate on the rest (Gasparini et al. 2009, section 6)
+    rigs = ["hyper"]          # optional: only these rigs / methods (empty: all)
+
+    [suite.unwarp]            # optional: Jeng and Tsai's Figs. 12-13 (bench/unwarp_step.py): the
+    rig = "hyper-jeng-tsai-2008"   # pseudo scene through this rig, unwarped by each calibration
+    noncentral = "jeng-tsai-2008"
+    central = ["gasparini-2009", "opencv-omnidir"]
 
     [[methods]]               # optional: a configured method (e.g. any command line calibrator)
     name = "my-calibrator"
@@ -49,6 +55,8 @@ A suite is TOML::
     name = "fisheye-180"
     [rigs.rig]
     kind = "fisheye"
+    [rigs.target]             # optional: this rig's own target instead of [target]
+    kind = "corner-cube"      # (three chessboards: for methods that need a 3d_target)
 
     [[rigs]]                  # ... or an existing dataset folder (real images:
     name = "mei-para"         # observations "corners" or "images"), used as it is
@@ -89,14 +97,61 @@ SUITE_FIELDS = {
         "enabled": Field(False, "also run cross-validation stages (Gasparini et al. 2009, section 6)"),
         "subsets": Field(10, "random training subsets per stage"),
         "min_views": Field(0, "smallest training set (0: each method's own minimum)"),
+        "rigs": Field([], "rig names to cross-validate (empty: every rig)"),
+        "methods": Field([], "method names to cross-validate (empty: every method)"),
     },
     "observations": Field([], "observation modes: tables with mode and sigma_px"),
 }
+#: ``[suite.unwarp]``: Jeng and Tsai's Figs. 12-13 after the calibrations (``bench/unwarp_step.py``)
+UNWARP_FIELDS = {
+    "rig": Field("", "a [[rigs]] name: its rig sees Jeng and Tsai's pseudo scene, unwarped into the top "
+                 "view and four side views (empty: no unwarping step)"),
+    "noncentral": Field("jeng-tsai-2008", "the non-central calibration: a suite method name (empty: none)"),
+    "central": Field([], "single-viewpoint calibrations: suite method names, e.g. gasparini-2009, opencv-omnidir"),
+    "nominal_svp": Field(True, "also unwarp under the paper's single-viewpoint assumption (eq. 1): the "
+                         "nominal mirror and intrinsics, the camera assumed aligned"),
+    "obs_mode": Field("points", "the observation mode whose main-split calibrations are used (its first "
+                      "suite.observations entry)", choices=MODES),
+    "spp": Field(16, "samples per pixel of the omni-image render"),
+    "view_width": Field(320, "unwarped view width", "px"),
+    "view_height": Field(240, "unwarped view height", "px"),
+    "ground_depth_m": Field(2.0, "the ground and the top view, this far below the mirror", "m"),
+    "top_size_m": Field(4.0, "top view height (its width follows the view's aspect)", "m"),
+    "side_distance_m": Field(1.4142135623730951, "side-view planes' distance from the mirror axis", "m"),
+    "side_width_m": Field(2.8284271247461903, "side-view width", "m"),
+    "side_height_m": Field(2.0, "side-view height", "m"),
+    "side_centre_depth_m": Field(1.0, "side-view centre, this far below the mirror", "m"),
+}
+SUITE_FIELDS["unwarp"] = UNWARP_FIELDS
+
+
+def _check_unwarp(spec: dict, rigs: list, methods: list[str], observations: list[dict], path, text: str) -> None:
+    """``[suite.unwarp]``: its rig, methods and observation mode must be the suite's own."""
+    u = spec["unwarp"]
+    if not u["rig"]:
+        return
+    built = [r.name for r in rigs if r.rig is not None]
+    if u["rig"] not in built:
+        e = ConfigError(f"suite.unwarp.rig: unknown rig {u['rig']!r}; valid: {', '.join(built) or 'none'}", "rig")
+        raise _located(e, path, text, hint=f'"{u["rig"]}"')
+    for n in ([u["noncentral"]] if u["noncentral"] else []) + list(u["central"]):
+        if n not in methods:
+            e = ConfigError(f"suite.unwarp: unknown method {n!r} (not in suite.methods); valid: {', '.join(methods)}",
+                            "central")
+            raise _located(e, path, text, hint=f'"{n}"')
+    modes = sorted({o["mode"] for o in observations})
+    if u["obs_mode"] not in modes:
+        e = ConfigError(f"suite.unwarp.obs_mode: {u['obs_mode']!r} is not a suite observation mode; "
+                        f"valid: {', '.join(modes)}", "obs_mode")
+        raise _located(e, path, text, hint="obs_mode")
+    for k in ("spp", "view_width", "view_height"):
+        if u[k] < 1:
+            raise _located(ConfigError(f"suite.unwarp.{k} must be at least 1", k), path, text)
 OBS_FIELDS = {
     "mode": Field("points", "observation mode", choices=MODES),
     "sigma_px": Field(0.0, "per-axis Gaussian noise on q_true (points mode)", "px"),
 }
-RIG_ENTRY_KEYS = ("name", "file", "rig", "dataset")
+RIG_ENTRY_KEYS = ("name", "file", "rig", "dataset", "target")
 
 
 @dataclass
@@ -106,6 +161,7 @@ class RigEntry:
     rig: object  # the built Rig (validated); None for an existing dataset folder
     dataset: Path | None = None  # an existing dataset folder (e.g. real images), used as it is
     sweep: dict | None = None  # {"name", "field", "value"} for rigs generated by a [[sweeps]] entry
+    target: dict | None = None  # this rig's own [rigs.target] (replaces the suite's [target]), filled spec
 
     @property
     def kind(self) -> str:
@@ -259,6 +315,7 @@ def load_suite(path) -> Suite:
 
 def parse_suite(doc: dict, text: str, path) -> Suite:
     from omnibench.methods import METHODS
+    from omnibench.methods.base import build_method
 
     unknown = sorted(set(doc) - {"suite", "target", "pose", "rigs", "sweeps", "check", "methods"})
     if unknown:
@@ -293,10 +350,7 @@ def parse_suite(doc: dict, text: str, path) -> Suite:
             raise _located(ConfigError(f"methods[{i}] needs 'name' and 'kind'", "methods"), path, text,
                            hint="[[methods]]")
         try:
-            cls = METHODS.get(kind)
-            if not hasattr(cls, "from_table"):
-                raise ConfigError(f"method {kind!r} takes no [[methods]] table (only name it in suite.methods)", "kind")
-            cls.from_table(dict(table))  # validated now, built again in the task
+            build_method(METHODS.get(kind), dict(table))  # validated now, built again in the task
         except ConfigError as e:
             raise _located(e, path, text, hint=f'"{table["name"]}"' if e.field in (None, "kind") else None) from None
         if table["name"] in method_specs:
@@ -332,8 +386,19 @@ def parse_suite(doc: dict, text: str, path) -> Suite:
             e = ConfigError(f"rigs[{i}] ({name}) needs exactly one of 'file', 'dataset' or a [rigs.rig] table", "name")
             raise _located(e, path, text, hint=f'"{name}"')
         base = Path(path).parent if path else Path.cwd()
+        own_target = None
+        if "target" in entry:
+            try:
+                own_target = load_target(entry["target"]).spec
+            except ConfigError as e:
+                raise _located(e, path, text, hint=f'"{name}"') from None
         if "dataset" in entry:
             from omnibench.dataset import load_dataset
+
+            if own_target is not None:
+                e = ConfigError(f"rigs[{i}] ({name}): a dataset folder brings its own target; drop [rigs.target]",
+                                "target")
+                raise _located(e, path, text, hint=f'"{name}"')
 
             try:
                 ds = load_dataset(base / entry["dataset"])
@@ -354,12 +419,19 @@ def parse_suite(doc: dict, text: str, path) -> Suite:
                 raise _located(e, path, text, hint=_kind_hint(e, table)) from None
         if any(r.name == name for r in rigs):
             raise _located(ConfigError(f"two rigs are named {name!r}", "name"), path, text, hint=f'"{name}"')
-        rigs.append(RigEntry(name, table, rig))
+        rigs.append(RigEntry(name, table, rig, target=own_target))
     for entry in _sweep_entries(doc.get("sweeps", []), path, text):
         if any(r.name == entry.name for r in rigs):
             raise _located(ConfigError(f"two rigs are named {entry.name!r}", "name"), path, text)
         rigs.append(entry)
 
+    cv = spec["crossval"]
+    for what, valid in (("rigs", [r.name for r in rigs]), ("methods", methods)):
+        for n in cv[what]:
+            if n not in valid:
+                e = ConfigError(f"suite.crossval.{what}: unknown name {n!r}; valid: {', '.join(valid)}", what)
+                raise _located(e, path, text, hint=f'"{n}"')
+    _check_unwarp(spec, rigs, methods, observations, path, text)
     check = _parse_check(doc.get("check", {}), path, text)
     return Suite(
         method_specs=method_specs,

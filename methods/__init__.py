@@ -14,5 +14,6 @@ from . import opencv_fisheye, opencv_omnidir  # noqa: E402,F401  (registration)
 from . import ba, mrcal_peer, opencv_pinhole  # noqa: E402,F401  (issue 5)
 from . import gasparini_2009, jeng_tsai_2008, scaramuzza_2006  # noqa: E402,F401  (issue 4: the papers' methods)
 from . import external  # noqa: E402,F401  (issue 8: any command as a method)
+from . import puig_2011  # noqa: E402,F401  (Caron [39]: 3D-target DLT)
 
 __all__ = ["METHODS", "Calibration", "Method"]

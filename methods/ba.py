@@ -67,7 +67,7 @@ class OmnibenchBA:
     model = "ucm"
     description = "omnibench bundle adjustment"
     solver = "scipy least_squares, analytic sparse Jacobian, Huber loss"  # for the report's method table
-    needs: tuple[str, ...] = ()
+    needs: tuple[str, ...] = ("planar_target",)  # its start (homographies of boards) needs coplanar points
     min_views = 3
     loss = "huber"
     f_scale_px = 2.0

@@ -7,7 +7,10 @@ priors, e.g. ``("mirror_shape",)``; the runner skips the method with a reason
 where the observations cannot supply them) and ``min_views``; optionally
 ``solver`` and ``criterion`` (one line each, for the report's method table)
 and ``unavailable()`` (a reason when the method cannot run on this machine,
-e.g. a missing peer package: its rows are then ``skipped``); and one call::
+e.g. a missing peer package: its rows are then ``skipped``) and
+``priors_unusable(priors)`` (a reason when a declared prior is present but
+says the method does not apply, e.g. a mirror of the wrong shape: skipped
+too); and one call::
 
     calibrate(observations: Observations) -> Calibration
 
@@ -24,12 +27,13 @@ How to add a method:
 
 from __future__ import annotations
 
+import inspect
 from dataclasses import dataclass, field
 from typing import ClassVar, Protocol
 
 import numpy as np
 
-from omnibench.errors import CalibrationFailed
+from omnibench.errors import CalibrationFailed, ConfigError
 from omnibench.observations import Observations, ViewObservation
 
 from .models import MODELS, CameraModel
@@ -101,3 +105,29 @@ class Calibration:
         from .pose import solve_pose
 
         return solve_pose(self, view.object_points, view.image_points)
+
+
+def build_method(cls, table: dict | None = None):
+    """An instance of method class ``cls`` configured by a suite's ``[[methods]]`` table.
+
+    ``table`` holds ``name`` (the display name), ``kind`` (the registry name)
+    and the method's constructor arguments, e.g. ``{name = "gasparini-2009-single",
+    kind = "gasparini-2009", iac = "para-null-space"}``. A class with its own
+    ``from_table`` (``external``) parses the table itself; any other gets the
+    remaining keys as keyword arguments of its constructor, and an unknown key
+    is a ConfigError that lists the valid ones.
+    """
+    table = dict(table or {})
+    if hasattr(cls, "from_table"):
+        return cls.from_table(table)
+    kwargs = {k: v for k, v in table.items() if k not in ("name", "kind")}
+    valid = [n for n, p in inspect.signature(cls.__init__).parameters.items()
+             if n != "self" and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+    bad = sorted(set(kwargs) - set(valid))
+    if bad:
+        raise ConfigError(f"method {cls.name!r} has no option {bad[0]!r}; valid: {', '.join(valid) or 'none'}",
+                          bad[0])
+    try:
+        return cls(**kwargs)
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"method {cls.name!r}: {e}", None) from None

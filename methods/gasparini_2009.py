@@ -91,6 +91,7 @@ from .models import MODELS
 from .pose import pose_from_bearings, solve_pose
 from .refine import pose_matrix, pose_vector, refine, rotations, skew, stack_views
 
+IAC_CHOICES = ("auto", "circular-points", "para-null-space")
 _MIN_POINTS_PER_VIEW = 12  # 35 unknowns, 3 equations per corner
 _OUT_OF_DOMAIN = 1.0  # cross-product residual of a corner the model cannot lift
 # xi of the sphere model: 0 (pinhole) .. 1 (parabola), beyond for fisheye-like lenses; a
@@ -148,10 +149,20 @@ def iac_from_circular_points(Hs):
 
 
 def iac_from_null_space(Hs):
-    """``omega (3, 3)`` from ``v_sym(omega)^T D H = 0`` (paracatadioptric: rank-5 ``H``, one view suffices)."""
+    """``omega (3, 3)`` from ``v_sym(omega)^T D H = 0`` (paracatadioptric: rank-5 ``H``, one view suffices).
+
+    Each view gives its own left null vector ``w_i`` (the smallest singular
+    vector of ``(D H_i)^T``); with several views they are averaged as
+    directions (the leading eigenvector of ``sum w_i w_i^T``). Stacking the
+    views' equations in one least-squares problem instead lets noisy views
+    with a weak null space pull the solution off every view's own (measured:
+    indefinite ``omega`` for 6 of 7 multi-view subsets at 0.5 px on the central
+    paracatadioptric rig, where each view alone gave a definite one).
+    """
     D = pair_weights(3)
-    A = np.concatenate([(D[:, None] * H).T for H in Hs])
-    return un_v_sym(np.linalg.svd(A)[2][-1], 3)
+    W = np.array([np.linalg.svd((D[:, None] * H).T)[2][-1] for H in Hs])
+    w = np.linalg.eigh(W.T @ W)[1][:, -1]
+    return un_v_sym(w, 3)
 
 
 def calibration_matrix(omega):
@@ -317,11 +328,14 @@ class Gasparini2009Linear:
     model = "ucm"
     description = "Gasparini-Sturm-Barreto 2009, closed form: lifted 6x6 H_cata by DLT, IAC, decomposition (UCM)"
     solver = "lifted DLT + IAC, closed form"  # for the report's method table
-    needs: tuple[str, ...] = ()
+    needs: tuple[str, ...] = ("planar_target",)  # its start (homographies of boards) needs coplanar points
     min_views = 3
+    version = "2"  # the cache key: 2 = the multi-view null-space IAC averages the views' null vectors
 
     def __init__(self, iac: str = "auto"):
         # iac: "circular-points" (>= 3 views), "para-null-space" (xi = 1, >= 1 view) or "auto"
+        if iac not in IAC_CHOICES:
+            raise ValueError(f"iac must be one of {', '.join(IAC_CHOICES)}, got {iac!r}")
         self.iac = iac
         if iac == "para-null-space":
             self.min_views = 1

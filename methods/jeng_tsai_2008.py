@@ -10,13 +10,27 @@ image formation is the exact reflection: no viewpoint is assumed
 
 What this implements, and how it departs from the paper:
 
-- **Initialisation.** The paper poses the camera from a ring of 16 marks on
-  the mirror's rim by Tsai's coplanar method (sec. 3.2-3.3). The renderer
-  cannot draw that ring yet, so the start is a central fit instead: the
-  unified model by :class:`~omnibench.methods.gasparini_2009.Gasparini2009`
-  (tilt and distortion fixed), whose ``f_u`` gives the camera's focal length
-  through the mirror (``f = f_u (b^2 + c^2) / a^2``), the camera at the outer
-  focus, aligned, and the board poses.
+- **Initialisation** (``start``, sec. 3.2-3.3). ``"auto"`` (default): the
+  paper's, where the observations hold the rim ring
+  (:class:`~omnibench.observations.RimRingObservation`: 16 marks on a
+  paper ring on the mirror's rim, seen directly, some outside the image),
+  else the central fit, with the reason in ``info["start"]``; ``"rim-ring"``
+  (fails without a ring) or ``"central"`` force one. The ring's start:
+  Tsai's single-view coplanar method (:func:`tsai_coplanar`) gives the
+  base plane's pose ``p_cam = R p_base + T`` (eq. 4, 9), turned into the
+  camera's pose in the mirror frame (eqs. 10-11, :func:`ring_start_params`;
+  the ring's marks also fix the turn about the axis). As in the paper ``f``
+  is known, not estimated: from the central fit below (``f = f_u (b^2 +
+  c^2) / a^2``), because a ring seen nearly along its axis gives only
+  ``f / T_z`` (with ``f`` free, 0.5 px of noise moved the camera by 63 mm on
+  the ``jeng-tsai-2008`` rig); the principal point at the image centre, as
+  the paper's ``C_x = w / 2``. ``kappa`` is estimated from the ring only with
+  ``distortion=True``: twelve points on one circle image at almost one
+  radius, so ``kappa`` trades against ``T_z`` (0.5 px of noise: 7 mm). Each board is
+  then posed through the exact model. The central start: the unified model
+  by :class:`~omnibench.methods.gasparini_2009.Gasparini2009` (tilt and
+  distortion fixed), the camera at the outer focus, aligned, and its board
+  poses.
 - **Refinement** (the paper's "second" stage in issue 4): the focal lengths,
   principal point, the camera's rotation (``rx ry``) and position
   (``tx ty tz``) relative to the mirror and every board pose, by
@@ -24,9 +38,19 @@ What this implements, and how it departs from the paper:
   reflection (analytic Jacobians). ``kappa`` (Tsai's radial distortion) is
   **fixed at 0 by default** (``distortion=True`` frees it): the rigs have none.
   The mirror is symmetric about its axis, so turning the camera and every
-  board about it changes no pixel: ``rz`` is held at its start (0) to fix
-  that gauge, and a calibration equals the rig's only up to a turn about the
-  axis (:meth:`HyperbolicNonCentralModel.rotate_about_axis`).
+  board about it changes no pixel: ``rz`` is held at its start (the ring's,
+  or 0 from the central fit) to fix that gauge; from the ring start
+  :func:`ring_gauge` then turns the result to fit the ring again and the
+  calibration is the rig's; from the central start, only up to a turn about the axis
+  (:meth:`HyperbolicNonCentralModel.rotate_about_axis`).
+- **Not in the paper** (``ring_in_refinement=True``, the default where a
+  ring is observed; ``False`` is the two stages as described): the ring's
+  points join the boards' corners in the refinement
+  (:class:`RingAndBoardsProblem`, ``rz`` then free), which pins the camera's
+  pose where the boards alone let its tilt trade against the principal point
+  (0.5 px on the ``jeng-tsai-2008`` rig, 8 views: boards only end 3.5 mm /
+  11.2 deg / 127 px from the truth, boards + ring 0.39 mm / 0.18 deg / 4 px;
+  the paper's own calibration used the ring alone, with no boards at all).
 - **Back-projection** (sec. 4, eqs. 13-28): :func:`back_project_paper`
   transcribes the paper's analytic formulas (mirror point from the camera
   ray, eqs. 26-28; normal, eqs. 13-16; the incident ray from coplanarity and
@@ -52,8 +76,8 @@ import time
 
 import numpy as np
 
-from omnibench.conventions import normalize
-from omnibench.errors import CalibrationFailed
+from omnibench.conventions import matrix_to_rotvec, normalize, rotvec_to_matrix
+from omnibench.errors import CalibrationFailed, ConfigError
 from omnibench.observations import Observations
 
 from . import METHODS
@@ -61,9 +85,12 @@ from .base import Calibration
 from .common import split_views, training_rmse
 from .gasparini_2009 import Gasparini2009
 from .models import MODELS
-from .refine import refine
+from .refine import ReprojectionProblem, pose_matrix, refine, solve
 
 _MIN_POINTS_PER_VIEW = 12
+_MIN_RING_POINTS = 6
+#: where the camera's pose starts: the paper's rim ring where observed (else the central fit), or either
+STARTS = ("auto", "rim-ring", "central")
 _FLIP = np.array([1.0, 1.0, -1.0])
 
 
@@ -163,6 +190,219 @@ def back_project_paper(params, q):
     return M, w, ok
 
 
+# -- section 3.2: Tsai's single-view coplanar calibration from the rim ring ------------
+def _ring_residuals(x, P, q, cx, cy, focal_px, aspect, distortion):
+    """Eq. 9 in pixels: ``f (m_d (1 + kappa |m_d|^2) - m)``, ``m_d = (q - c) / f``, ``m`` the point's ideal image.
+
+    ``x = (rotation vector, T, [kappa if distortion], [f if focal_px is None])``.
+    """
+    R = rotvec_to_matrix(x[:3])
+    pc = P @ R.T + x[3:6]
+    kappa = x[6] if distortion else 0.0
+    fx, fy = (x[-1], x[-1] / aspect) if focal_px is None else focal_px
+    md = np.stack([(q[:, 0] - cx) / fx, (q[:, 1] - cy) / fy], -1)
+    m = pc[:, :2] / pc[:, 2:3]
+    r = md * (1.0 + kappa * np.sum(md * md, axis=-1))[:, None] - m
+    return (r * np.array([fx, fy])).ravel()
+
+
+def tsai_coplanar(P_base, q, principal_point, focal_px=None, aspect: float = 1.0, distortion: bool = True) -> dict:
+    """Tsai's (1987) single-view coplanar calibration: the pose of a plane (``z = 0``) and ``kappa``.
+
+    P_base ``(K, 3)`` planar points (metres, ``z = 0``), q ``(K, 2)`` pixels,
+    principal_point ``(cx, cy)`` (known: Jeng and Tsai take the image centre),
+    focal_px ``(fx, fy)`` known (their eq. 9 assumes f from the camera's
+    specifications) or None to estimate ``f`` too (``fy = f / aspect``: the
+    pixels' aspect ratio is known). Returns ``R``, ``T`` with
+    ``p_cam = R p_base + T`` (their eq. 4), ``kappa`` (eq. 9 on normalised
+    coordinates: ``m = m_d (1 + kappa |m_d|^2)``), ``fx``, ``fy``, ``rms_px`` and
+    the diagnostics of the steps.
+
+    Steps: (1) the radial alignment constraint ``X_d y_c = Y_d x_c``, linear
+    and homogeneous in ``(r11, r12, T_x, r21, r22, T_y)``, independent of
+    ``f``, ``T_z`` and ``kappa`` (solved by SVD, so that no ``T_y`` near 0, which a
+    ring centred on the axis has, is divided by); the scale from the 2x2
+    block's largest singular value (a rotation's upper-left 2x2 block has
+    singular values 1 and ``|r33|``), its sign from the points' being in front;
+    (2) the rotation's third column from orthonormality, up to the tilt's
+    sign; (3) for each sign, ``f`` and ``T_z`` (or ``T_z`` alone) by linear least
+    squares, ``kappa = 0``, kept where ``f, T_z > 0``; (4) Levenberg-Marquardt on
+    eq. 9 over the pose, ``kappa`` (if ``distortion``) and ``f`` (if free) from
+    each kept candidate; the lower cost wins. Near fronto-parallel
+    ``r13, r23 = sqrt(1 - ...)`` are roots of small numbers: (1)-(2) give the
+    tilt poorly (and its sign not at all) and (4) recovers it from the
+    perspective. Where (3) cannot tell ``f`` from ``T_z`` (a ring seen along its
+    axis: only ``f / T_z`` is observed) ``cond_f_tz`` is large; ``kappa`` on points
+    of one circle, imaged at nearly one radius, trades against ``T_z`` too.
+    """
+    from scipy.optimize import least_squares
+
+    P = np.asarray(P_base, dtype=float).reshape(-1, 3)
+    q = np.asarray(q, dtype=float).reshape(-1, 2)
+    if len(P) < 6:
+        raise CalibrationFailed(f"tsai: {len(P)} ring points, need 6")
+    if np.abs(P[:, 2]).max() > 1e-12:
+        raise CalibrationFailed("tsai: the coplanar method needs points on z = 0")
+    cx, cy = principal_point
+    X = q[:, 0] - cx
+    Y = (q[:, 1] - cy) * (aspect if focal_px is None else focal_px[0] / focal_px[1])  # in fx units
+    x, y = P[:, 0], P[:, 1]
+    # (1) radial alignment: X (r21 x + r22 y + Ty) - Y (r11 x + r12 y + Tx) = 0
+    A = np.stack([-Y * x, -Y * y, -Y, X * x, X * y, X], axis=1)
+    sv = np.linalg.svd(A / np.linalg.norm(A, axis=1, keepdims=True), full_matrices=False)
+    v = sv[2][-1]
+    C = np.array([[v[0], v[1]], [v[3], v[4]]])
+    s_C = np.linalg.svd(C, compute_uv=False)
+    v = v / s_C[0]
+    far = np.argmax(X**2 + Y**2)
+    if (v[0] * x[far] + v[1] * y[far] + v[2]) * X[far] + (v[3] * x[far] + v[4] * y[far] + v[5]) * Y[far] < 0:
+        v = -v
+    r11, r12, Tx, r21, r22, Ty = v
+    # (2) the third column from orthonormality (rows 1 and 2 orthogonal)
+    r13 = np.sqrt(max(0.0, 1.0 - r11**2 - r12**2))
+    r23 = np.sqrt(max(0.0, 1.0 - r21**2 - r22**2))
+    if r11 * r21 + r12 * r22 > 0:
+        r23 = -r23
+    candidates = []
+    for sign in (1.0, -1.0):  # the tilt's sign: (1)-(2) cannot tell; keep both and let (4) choose
+        row1 = np.array([r11, r12, sign * r13])
+        row2 = np.array([r21, r22, sign * r23])
+        row2 -= row1 * (row1 @ row2) / (row1 @ row1)  # orthogonalise (noise), keep row 1
+        U, _, Vt = np.linalg.svd(np.stack([row1, row2, np.cross(row1, row2)]))
+        R = U @ Vt
+        xc = R[0, 0] * x + R[0, 1] * y + Tx
+        yc = R[1, 0] * x + R[1, 1] * y + Ty
+        w = R[2, 0] * x + R[2, 1] * y
+        # (3) X (w + Tz) = f xc, Y (w + Tz) = f yc
+        if focal_px is None:
+            M = np.concatenate([np.stack([xc, -X], 1), np.stack([yc, -Y], 1)])
+            f, Tz = np.linalg.lstsq(M, np.concatenate([X * w, Y * w]), rcond=None)[0]
+            cond = float(np.linalg.cond(M / np.linalg.norm(M, axis=0)))
+        else:
+            f = float(focal_px[0])
+            Tz = float(np.sum(X * (f * xc - X * w) + Y * (f * yc - Y * w)) / np.sum(X * X + Y * Y))
+            cond = np.nan
+        if f > 0 and Tz > 0:
+            candidates.append({"R": R, "T": np.array([Tx, Ty, Tz]), "f": float(f), "cond_f_tz": cond})
+    if not candidates:
+        raise CalibrationFailed("tsai: no solution with the plane in front of the camera")
+    # (4) Levenberg-Marquardt on eq. 9 from each candidate
+    focal = None if focal_px is None else (float(focal_px[0]), float(focal_px[1]))
+    best = None
+    for cand in candidates:
+        x0 = np.concatenate([matrix_to_rotvec(cand["R"]), cand["T"], [0.0] if distortion else [],
+                             [cand["f"]] if focal is None else []])
+        res = least_squares(_ring_residuals, x0, args=(P, q, cx, cy, focal, aspect, distortion), method="lm",
+                            x_scale="jac", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=1000)
+        if best is None or res.cost < best[1].cost:
+            best = (cand, res)
+    cand, res = best
+    fx, fy = (res.x[-1], res.x[-1] / aspect) if focal is None else focal
+    try:
+        cov = np.linalg.inv(res.jac.T @ res.jac)
+    except np.linalg.LinAlgError:
+        cov = np.full((len(res.x), len(res.x)), np.nan)
+    kappa = float(res.x[6]) if distortion else 0.0
+    return {"R": rotvec_to_matrix(res.x[:3]), "T": res.x[3:6].copy(), "kappa": kappa,
+            "fx": float(fx), "fy": float(fy), "rms_px": float(np.sqrt(np.mean(res.fun**2))), "nfev": int(res.nfev),
+            "points": len(P), "candidates": len(candidates), "cond_f_tz": cand["cond_f_tz"],
+            "linear": {"R": cand["R"], "T": cand["T"], "f": cand["f"]},
+            # standard errors of x per 1 px of noise (linearised)
+            "sigma_unit": np.sqrt(np.maximum(np.diag(cov), 0.0)).tolist()}
+
+
+def ring_start_params(cls, tsai: dict, a: float, b: float, rim: float, cx: float, cy: float) -> np.ndarray:
+    """The model's parameters from the ring's pose (their sec. 3.3, eqs. 10-11).
+
+    ``p_cam = R p_base + T`` and ``p_mirror = p_base + (0, 0, d)``, ``d = b + h - c``:
+    the camera's rotation in the mirror frame is ``R^T`` and its centre
+    ``-R^T T + (0, 0, d)``; the model's ``t`` is that centre's offset from the
+    outer focus ``(0, 0, -2c)`` (no sign reversal of single angles, as their
+    eq. 11 approximates).
+    """
+    c = np.hypot(a, b)
+    d = -c + b * np.sqrt(1.0 + rim * rim / (a * a))
+    R_mirror_cam = tsai["R"].T
+    t = -R_mirror_cam @ tsai["T"] + np.array([0.0, 0.0, d + 2.0 * c])
+    params = np.zeros(len(cls.param_names))
+    params[:8] = [tsai["fx"], tsai["fy"], cx, cy, tsai["kappa"], a, b, rim]
+    params[8:11] = matrix_to_rotvec(R_mirror_cam)
+    params[11:14] = t
+    return params
+
+
+def ring_pixels(cls, params, P_base) -> np.ndarray:
+    """Pixels ``(K, 2)`` of ring points ``P_base (K, 3)`` (base frame) seen directly by the model's camera."""
+    params = np.asarray(params, dtype=float)
+    fx, fy, cx, cy, kappa, a, b, rim = params[:8]
+    R, _, C = cls._camera(params)
+    d = -np.hypot(a, b) + b * np.sqrt(1.0 + rim * rim / (a * a))
+    pc = (np.asarray(P_base, dtype=float) + np.array([0.0, 0.0, d]) - C) @ R
+    md, _ = cls._distort(pc[:, :2] / pc[:, 2:3], kappa)
+    return np.stack([fx * md[:, 0] + cx, fy * md[:, 1] + cy], axis=-1)
+
+
+def ring_gauge(cls, params, poses, ring) -> tuple[np.ndarray, list, dict]:
+    """The turn about the mirror axis that the boards cannot see, from the ring: ``(params, poses, record)``.
+
+    Turning the camera and every board about the axis changes no board pixel
+    (:meth:`~omnibench.methods.models.hyperbolic_noncentral.HyperbolicNonCentralModel.rotate_about_axis`)
+    but turns the ring's image: the angle minimising the ring's reprojection
+    error is applied to the camera and, as ``Rz @ T``, to every board pose (a
+    turn about z is the same in the mirror frame and in the model frame,
+    which only reverses z).
+    """
+    from scipy.optimize import minimize_scalar
+
+    from omnibench.conventions import make_T
+
+    def cost(alpha):
+        q = ring_pixels(cls, cls.rotate_about_axis(params, alpha), ring.object_points)
+        return float(np.sum((q - ring.image_points) ** 2))
+
+    before = np.sqrt(cost(0.0) / max(len(ring), 1))
+    alpha = float(minimize_scalar(cost, bounds=(-0.3, 0.3), method="bounded", options={"xatol": 1e-10}).x)
+    Rz = make_T(rotvec_to_matrix([0.0, 0.0, alpha]), [0.0, 0.0, 0.0])
+    out = cls.rotate_about_axis(params, alpha)
+    record = {"turn_rad": alpha, "ring_rms_px_before": float(before),
+              "ring_rms_px": float(np.sqrt(cost(alpha) / max(len(ring), 1)))}
+    return out, [Rz @ T for T in poses], record
+
+
+class RingAndBoardsProblem(ReprojectionProblem):
+    """The boards' reprojection error through the exact reflection plus the ring's, seen directly.
+
+    Not the paper's (its second stage uses the boards alone): the ring's
+    points pin the camera's pose relative to the mirror, which the boards see
+    only through the reflection (where a tilt of the camera trades against
+    the principal point). Rows: the boards' corners, then the ring's points
+    (pixels, equal weights); the ring's Jacobian by central differences.
+    """
+
+    def __init__(self, model, views, params, free, poses, ring):
+        super().__init__(model, views, params, free, poses)
+        self.ring = ring
+
+    def _ring_residuals(self, params):
+        return (ring_pixels(self.model, params, self.ring.object_points) - self.ring.image_points).ravel()
+
+    def residuals(self, x):
+        return np.concatenate([super().residuals(x), self._ring_residuals(self.unpack(x)[0])])
+
+    def jacobian(self, x):
+        import scipy.sparse as sp
+
+        params, _ = self.unpack(x)
+        J = np.zeros((2 * len(self.ring), len(x)))
+        for k, j in enumerate(np.flatnonzero(self.free)):
+            h = 1e-6 * max(abs(params[j]), 1e-3)
+            lo, hi = params.copy(), params.copy()
+            lo[j] -= h
+            hi[j] += h
+            J[:, k] = (self._ring_residuals(hi) - self._ring_residuals(lo)) / (2 * h)
+        return sp.vstack([super().jacobian(x), sp.csr_matrix(J)]).tocsr()
+
+
 # -- section 5: unwarping onto perspective view planes --------------------------------
 def view_plane(centre, normal, up, width_m: float, height_m: float, shape: tuple[int, int]) -> np.ndarray:
     """World points ``(rows, cols, 3)`` of a rectangular view plane, one per output pixel.
@@ -222,15 +462,27 @@ class JengTsai2008:
 
     name = "jeng-tsai-2008"
     model = "hyperbolic-noncentral"
-    description = ("Jeng-Tsai 2008: known hyperbolic mirror, camera pose + intrinsics refined through the "
-                   "exact reflection (non-central; central-fit start, kappa fixed at 0)")
+    description = ("Jeng-Tsai 2008: known hyperbolic mirror, camera pose from the rim ring (Tsai) refined through "
+                   "the exact reflection (non-central; central-fit start without a ring, kappa fixed at 0)")
     solver = "Levenberg-Marquardt through the exact reflection"  # for the report's method table
     needs: tuple[str, ...] = ("mirror_shape",)
     min_views = 3
+    version = "2"  # the cache key: 2 = the rim-ring start and the ring in the refinement
 
-    def __init__(self, distortion: bool = False, max_nfev: int = 200):
+    def __init__(self, distortion: bool = False, max_nfev: int = 200, start: str = "auto",
+                 ring_in_refinement: bool = True):
+        if start not in STARTS:
+            raise ConfigError(f"{self.name}: start {start!r}; valid: {', '.join(STARTS)}", "start")
         self.distortion = bool(distortion)
         self.max_nfev = int(max_nfev)
+        self.start = start
+        self.ring_in_refinement = bool(ring_in_refinement)
+
+    @staticmethod
+    def priors_unusable(priors: dict) -> str | None:
+        """The runner's skip reason where the mirror is known but is not a hyperboloid."""
+        kind = (priors.get("mirror_shape") or {}).get("kind")
+        return None if kind == "hyperboloid" else f"needs a hyperboloidal mirror_shape, the rig's mirror is a {kind}"
 
     def calibrate(self, observations: Observations) -> Calibration:
         t_start = time.perf_counter()
@@ -246,26 +498,50 @@ class JengTsai2008:
         cls = MODELS.get(self.model)
         info = {"views_dropped": list(skipped), "mirror_shape": {"a": a, "b": b, "rim_radius": rim},
                 "distortion": "free" if self.distortion else "fixed at 0 (omnibench's rigs have none)",
-                "gauge": "rz fixed at 0: the turn about the mirror axis is not observable",
-                "start": "central fit (gasparini-2009, unified model); the paper's rim-ring start needs a "
-                         "renderer feature that does not exist"}
-        # the start: a central (unified-model) fit, turned into the aligned camera
+                "gauge": "rz fixed at its start: the turn about the mirror axis is not observable on the boards"}
+        # the central (unified-model) fit: the fallback start, and the focal length for the ring's
         t0 = time.perf_counter()
-        central = Gasparini2009(tilt=False).calibrate(observations.subset([v.view for v in views]))
-        u = central.params
-        info["central_fit"] = {"params": {k: u[k] for k in ("fx", "fy", "cx", "cy", "xi")},
-                               "rmse_train_px": central.info["rmse_train_px"], "seconds": time.perf_counter() - t0,
-                               "mirror_xi": cls.ucm_equivalent(a, b)[0]}
-        params = cls.from_ucm(u["fx"], u["fy"], u["cx"], u["cy"], u["xi"], a, b, rim)
-        poses = [central.T_cam_target[v.view] for v in views]
+        try:
+            central = Gasparini2009(tilt=False).calibrate(observations.subset([v.view for v in views]))
+        except CalibrationFailed as e:
+            # without it the ring alone can start (f from the ring); without a ring this is the end
+            if observations.rim_ring is None or self.start == "central":
+                raise CalibrationFailed(f"{self.name}: the central fit failed ({e.reason})") from None
+            central = None
+            info["central_fit"] = {"failed": e.reason, "seconds": time.perf_counter() - t0}
+        if central is not None:
+            u = central.params
+            info["central_fit"] = {"params": {k: u[k] for k in ("fx", "fy", "cx", "cy", "xi")},
+                                   "rmse_train_px": central.info["rmse_train_px"],
+                                   "seconds": time.perf_counter() - t0, "mirror_xi": cls.ucm_equivalent(a, b)[0]}
+            central_params = cls.from_ucm(u["fx"], u["fy"], u["cx"], u["cy"], u["xi"], a, b, rim)
+            central_poses = [central.T_cam_target[v.view] for v in views]
+        else:  # no central poses: the ring's start poses every board from its bearings
+            central_params = None
+            central_poses = [None for _ in views]
         names = cls.param_names
         free = np.array([n in ("fx", "fy", "cx", "cy", "rx", "ry", "tx", "ty", "tz") or
                          (n == "kappa" and self.distortion) for n in names])
-        # the central poses may put a corner behind the mirror's rim or inside it; those views
-        # are re-posed through the exact model first
-        poses = self._pose_views(cls, params, views, poses)
-        params, poses = refine(cls, views, params, free, poses, "exact reflection", info, self.name,
-                               max_nfev=self.max_nfev)
+        ring = (self._ring_start(cls, observations, central_params, a, b, rim, info, views, central_poses)
+                if self.start != "central" else None)
+        if ring is not None:
+            ring, poses = ring  # the ring gives the camera; each board was posed through the exact model
+            try:
+                params, poses = self._refine(cls, views, ring, free, poses, observations.rim_ring, info)
+            except CalibrationFailed as e:
+                if self.start == "rim-ring":
+                    raise
+                info["ring_start_failed"] = f"the refinement from the rim-ring start failed ({e})"
+                info.pop("stages", None)
+                ring = None
+        if ring is None:
+            if central_params is None:
+                raise CalibrationFailed(f"{self.name}: the central fit failed ({info['central_fit']['failed']}) "
+                                        f"and so did the rim-ring start ({info.get('ring_start_failed')})")
+            info["start"] = ("central fit (gasparini-2009, unified model): " +
+                             ("asked for" if self.start == "central" else info.pop("ring_start_failed")))
+            poses = self._pose_views(cls, central_params, views, central_poses)
+            params, poses = self._refine(cls, views, central_params, free, poses, None, info)
         info["seconds"] = time.perf_counter() - t_start
         cal = Calibration(method=self.name, model=self.model, params=cls.params_to_dict(params),
                           T_cam_target={v.view: T for v, T in zip(views, poses)},
@@ -273,21 +549,134 @@ class JengTsai2008:
         cal.info["rmse_train_px"], cal.info["corners_outside_domain"] = training_rmse(cal, observations)
         return cal
 
-    def _pose_views(self, cls, params, views, poses):
+    def _refine(self, cls, views, params, free, poses, ring, info):
+        """The second stage: the boards through the exact reflection (and the ring, if asked and given)."""
+        if ring is not None and self.ring_in_refinement:
+            free = free | (np.array(cls.param_names) == "rz")  # the ring's marks see the turn about the axis
+            problem = RingAndBoardsProblem(cls, views, params, free, poses, ring)
+            x = solve(problem, "exact reflection + rim ring", info, self.name, max_nfev=self.max_nfev, solver="lm")
+            if not problem.valid(x).all():
+                raise CalibrationFailed(f"{self.name}: corners left the {cls.name} domain at the solution")
+            params, pose_vecs = problem.unpack(x)
+            info["gauge"] = "rz free: the ring's marks fix the turn about the mirror axis"
+            info["ring_rms_px"] = float(np.sqrt(np.mean(problem._ring_residuals(params) ** 2)))
+            return params, [pose_matrix(pv) for pv in pose_vecs]
+        params, poses = refine(cls, views, params, free, poses, "exact reflection", info, self.name,
+                               max_nfev=self.max_nfev)
+        if ring is not None:  # the one angle the boards do not see, from the ring again
+            params, poses, info["ring_gauge"] = ring_gauge(cls, params, poses, ring)
+            info["gauge"] = "rz held in the refinement, then turned to fit the ring (ring_gauge)"
+        return params, poses
+
+    def _ring_start(self, cls, observations, central_params, a, b, rim, info, views, central_poses):
+        """The paper's start (sec. 3.2-3.3) from the rim ring: ``(params, board poses)``, or None with
+        ``info["ring_start_failed"]``.
+
+        Tsai's coplanar method with ``f`` known, as the paper assumes: here the
+        focal length of the central fit (``f = f_u (b^2 + c^2) / a^2``), since a
+        ring seen along its axis cannot give ``f`` and ``T_z`` apart (measured:
+        ``tests/test_rim_ring.py``); the principal point at the image centre
+        (their ``C_x = w / 2``, in OpenCV pixel centres ``(w - 1) / 2``).
+        The central fit's ``f`` is biased where the camera is far from aligned,
+        so Tsai's method also runs with ``f`` free (square pixels); of the two
+        starts, each with every board posed through the exact model, the one
+        whose boards and ring reproject closer is kept (``info["ring_focal"]``).
+        A statistical test on the ring alone chose wrongly: with the principal
+        point held at the image centre the ring's own ``f`` absorbs that error
+        (measured: 147 px instead of 780 at 0.5 px on the central rig, preferred
+        by a likelihood-ratio test at 99.9 %).
+        """
+        ring = observations.rim_ring
+        if ring is None:
+            if self.start == "rim-ring":
+                raise CalibrationFailed(f"{self.name}: start 'rim-ring' but the observations have no rim ring")
+            info["ring_start_failed"] = "no rim ring observed (the dataset has none)"
+            return None
+        if len(ring) < _MIN_RING_POINTS:
+            if self.start == "rim-ring":
+                raise CalibrationFailed(f"{self.name}: {len(ring)} rim-ring points, need {_MIN_RING_POINTS}")
+            info["ring_start_failed"] = f"{len(ring)} rim-ring points observed, need {_MIN_RING_POINTS}"
+            return None
+        w, h = observations.image_size
+        pp = (0.5 * (w - 1), 0.5 * (h - 1))
+        t0 = time.perf_counter()
+        tsai = None
+        if central_params is not None:
+            focal = (float(central_params[0]), float(central_params[1]))
+            try:
+                tsai = tsai_coplanar(ring.object_points, ring.image_points, pp, focal, distortion=self.distortion)
+            except CalibrationFailed as e:
+                if self.start == "rim-ring":
+                    raise
+                info["ring_start_failed"] = f"Tsai's coplanar method failed on the rim ring ({e})"
+                return None
+        # f free too, with square pixels (their S_x = w_i / w_s, S_y = h_i / h_s: the sensor's data):
+        # a ring tilted about an image axis gives one focal length, not two
+        try:
+            free = tsai_coplanar(ring.object_points, ring.image_points, pp, None, aspect=1.0,
+                                 distortion=self.distortion)
+        except CalibrationFailed:
+            free = None
+        choice = {"central_f_px": float(central_params[0]) if central_params is not None else None}
+        best = None
+        for source, cand in (("the central fit", tsai), ("the ring", free)):
+            if cand is None or not cand["fx"] > 0:
+                continue
+            p = ring_start_params(cls, cand, a, b, rim, *pp)
+            try:
+                poses = self._pose_views(cls, p, views, central_poses, always=True)
+                cost = self._start_cost(cls, p, views, poses, ring)
+            except CalibrationFailed:  # a board this start cannot pose
+                poses, cost = None, float("inf")
+            choice["ring_f_px" if source == "the ring" else "central_cost_px2"] = (
+                cand["fx"] if source == "the ring" else cost)
+            if source == "the ring":
+                choice["ring_cost_px2"] = cost
+            if best is None or cost < best[0]:
+                best = (cost, source, cand, p, poses)
+        info["ring_focal"] = choice
+        if best is None or not np.isfinite(best[0]):
+            if self.start == "rim-ring":
+                raise CalibrationFailed(f"{self.name}: no rim-ring start reprojects the boards")
+            info["ring_start_failed"] = "no rim-ring start reprojects every board corner"
+            return None
+        _, source, tsai, params, poses = best
+        info["start"] = (f"rim-ring: Tsai's coplanar method on {len(ring)} of {ring.marks} ring points "
+                         f"(f from {source}, principal point at the image centre, kappa "
+                         f"{'free' if self.distortion else 'fixed at 0'})")
+        info["ring_start"] = {"params": cls.params_to_dict(params), "rms_px": tsai["rms_px"], "nfev": tsai["nfev"],
+                              "points": len(ring), "seconds": time.perf_counter() - t0,
+                              "R_cam_base": tsai["R"].tolist(), "T_cam_base_m": tsai["T"].tolist()}
+        return params, poses
+
+    def _start_cost(self, cls, params, views, poses, ring) -> float:
+        """Sum of squared pixel residuals of the boards and the ring at a start (inf off the domain)."""
+        cal = Calibration(method=self.name, model=self.model, params=cls.params_to_dict(params))
+        total = float(np.sum((ring_pixels(cls, params, ring.object_points) - ring.image_points) ** 2))
+        for v, T in zip(views, poses):
+            q, ok = cal.project(v.object_points @ T[:3, :3].T + T[:3, 3])
+            if not ok.all():
+                return float("inf")
+            total += float(np.sum((q - v.image_points) ** 2))
+        return total if np.isfinite(total) else float("inf")
+
+    def _pose_views(self, cls, params, views, poses, always: bool = False):
         from .pose import solve_pose
 
         cal = Calibration(method=self.name, model=self.model, params=cls.params_to_dict(params))
         out = []
-        for v, T in zip(views, poses):
-            _, ok = cal.project(v.object_points @ T[:3, :3].T + T[:3, 3])
-            if ok.all():
+        for v, T in zip(views, poses):  # T None: no prior pose, a linear one from the bearings
+            if T is not None and not always and cal.project(v.object_points @ T[:3, :3].T + T[:3, 3])[1].all():
                 out.append(T)
                 continue
             try:
                 out.append(solve_pose(cal, v.object_points, v.image_points, T_init=T))
             except CalibrationFailed:
+                if T is None:
+                    raise
                 out.append(T)
         return out
 
 
-__all__ = ["JengTsai2008", "back_project_paper", "view_plane", "top_view", "side_view", "unwarp"]
+__all__ = ["JengTsai2008", "RingAndBoardsProblem", "STARTS", "back_project_paper", "ring_gauge", "ring_pixels",
+           "ring_start_params", "tsai_coplanar", "view_plane", "top_view", "side_view", "unwarp"]

@@ -128,7 +128,7 @@ class MrcalPeer:
     lensmodel = ""
     description = ""
     solver = "mrcal 2.2 optimizer (Debian package, subprocess)"  # for the report's method table
-    needs: tuple[str, ...] = ()
+    needs: tuple[str, ...] = ("planar_target",)  # its start (homographies of boards) needs coplanar points
     min_views = 3
 
     @staticmethod

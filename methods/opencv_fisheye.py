@@ -54,7 +54,7 @@ class OpenCVFisheye:
     model = "kannala-brandt"
     description = "OpenCV cv2.fisheye.calibrate: Kannala-Brandt k1..k4 (skew fixed; cannot see past 90 deg)"
     solver = "OpenCV Gauss-Newton (cv2.fisheye), retried from several starts"  # for the report's method table
-    needs: tuple[str, ...] = ()
+    needs: tuple[str, ...] = ("planar_target",)  # its start (homographies of boards) needs coplanar points
     min_views = 3
     flags = _F.CALIB_RECOMPUTE_EXTRINSIC | _F.CALIB_FIX_SKEW  # CALIB_CHECK_COND off
     criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 300, 1e-14)

@@ -53,7 +53,7 @@ class OpenCVOmnidir:
     model = "mei"
     description = "OpenCV cv2.omnidir.calibrate: Mei unified model + k1 k2 p1 p2 (skew fixed)"
     solver = "OpenCV Gauss-Newton (cv2.omnidir), Li et al. 2013 initialisation"  # for the report's method table
-    needs: tuple[str, ...] = ()
+    needs: tuple[str, ...] = ("planar_target",)  # its start (homographies of boards) needs coplanar points
     min_views = 3
     flags = cv2.omnidir.CALIB_FIX_SKEW
     criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 1000, 1e-14)

@@ -39,7 +39,7 @@ class OpenCVPinhole:
     model = "pinhole-rational"
     description = "OpenCV cv2.calibrateCamera, CALIB_RATIONAL_MODEL: pinhole + k1 k2 p1 p2 k3 k4 k5 k6"
     solver = "OpenCV Levenberg-Marquardt (calibrateCamera)"  # for the report's method table
-    needs: tuple[str, ...] = ()
+    needs: tuple[str, ...] = ("planar_target",)  # its start (homographies of boards) needs coplanar points
     min_views = 3
     flags = cv2.CALIB_RATIONAL_MODEL
     criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)

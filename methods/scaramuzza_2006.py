@@ -186,7 +186,7 @@ class Scaramuzza2006:
     model = "scaramuzza"
     description = "Scaramuzza 2006 (OCamCalib): Taylor polynomial, linear 2-step + centre search + refinement"
     solver = "linear least squares + centre search + Levenberg-Marquardt"  # for the report's method table
-    needs: tuple[str, ...] = ()
+    needs: tuple[str, ...] = ("planar_target",)  # its start (homographies of boards) needs coplanar points
     min_views = 3
 
     def __init__(self, degree: int = 4, refine: bool = True, max_nfev: int = 200):

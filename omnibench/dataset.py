@@ -18,7 +18,15 @@ A dataset folder holds::
                 "q_true": [[u, v] or null per target point]}],
      "equivalent": {"ucm": {"xi": .., "fx": .., "fy": .., "cx": .., "cy": ..}},
      "caustic": {"axis": "z", "axial_m": [z0, z1], "radial_max_m": .., ...},
-     "priors": {"mirror_shape": {...}}}
+     "priors": {"mirror_shape": {...}},
+     "rim_ring": {"marks": 16, "radius_m": m, "base_z_m": d, "points": [[x, y, 0], ...],
+                  "q_true": [[u, v] or null per point], "image": "ring.png", ...}}
+
+``rim_ring`` (hypercatadioptric rigs with a ``[ring]``; absent elsewhere and
+in older datasets) is Jeng and Tsai's calibration ring on the mirror's rim:
+its calibration points in the mirror's base frame (origin at the rim circle's
+centre, which is ``base_z_m`` up the mirror frame's axis) and their true
+pixels, seen directly by the camera (no reflection), ``null`` where hidden.
 
 ``caustic`` appears for non-central rigs (``"central": false``) instead of
 ``equivalent``: the spread of the rays' closest points to the rig frame's z
@@ -101,6 +109,15 @@ class Dataset:
     def equivalent(self) -> dict:
         return self.meta.get("equivalent", {})
 
+    @property
+    def rim_ring(self) -> dict | None:
+        """The ``rim_ring`` block with ``points (K, 3)`` and ``q_true (K, 2)`` (NaN: hidden) as arrays, or None."""
+        ring = self.meta.get("rim_ring")
+        if not ring:
+            return None
+        return {**ring, "points": np.asarray(ring["points"], dtype=float).reshape(-1, 3),
+                "q_true": _q_from_json(ring["q_true"])}
+
     def image_path(self, view: View) -> Path:
         if view.image is None:
             raise ConfigError(f"{self.root}: view {view.index} has no image (points-only dataset)")
@@ -111,9 +128,14 @@ def _q_to_json(q: np.ndarray, valid: np.ndarray) -> list:
     return [[float(x), float(y)] if ok else None for (x, y), ok in zip(q, valid)]
 
 
+def _q_from_json(q: list) -> np.ndarray:
+    return np.array([[np.nan, np.nan] if x is None else x for x in q], dtype=float).reshape(-1, 2)
+
+
+
 def write_dataset(root, *, rig: dict, central: bool, image_size, target: dict, render: dict,
                   views: list[dict], equivalent: dict | None, priors: dict | None = None,
-                  caustic: dict | None = None) -> Path:
+                  caustic: dict | None = None, rim_ring: dict | None = None) -> Path:
     """Write ``dataset.json`` atomically (images are written by the caller first).
 
     ``views``: dicts with ``image`` (relative path or None), ``T_rig_target``
@@ -142,6 +164,8 @@ def write_dataset(root, *, rig: dict, central: bool, image_size, target: dict, r
         doc["caustic"] = caustic
     if priors:
         doc["priors"] = priors
+    if rim_ring:
+        doc["rim_ring"] = rim_ring
     tmp = root / "dataset.json.tmp"
     tmp.write_text(json.dumps(doc, indent=1))
     os.replace(tmp, root / "dataset.json")
@@ -178,6 +202,10 @@ def load_dataset(root) -> Dataset:
         except (TypeError, ValueError):
             raise ConfigError(f"{path}: views[{i}].{key} must hold [u, v] pairs or null") from None
 
+    ring = meta.get("rim_ring")
+    if ring and len(ring.get("q_true", [])) != len(ring.get("points", [])):
+        raise ConfigError(f"{path}: rim_ring.q_true has {len(ring.get('q_true', []))} entries, "
+                          f"rim_ring.points {len(ring.get('points', []))}")
     views = []
     for i, v in enumerate(meta["views"]):
         q_true = corners(v, "q_true", i)

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from omnibench.conventions import transform_points
-from omnibench.dataset import write_dataset
+from omnibench.dataset import _q_to_json, write_dataset
 
 from .poses import PoseSampler
 from .realism import apply_realism, realism_spec, room_environment
@@ -18,6 +18,7 @@ from .targets import Chessboard
 
 
 _ROOM_STREAM, _NOISE_STREAM = 0x800, 0x7EA1  # realism's random streams, apart from the poses'
+_RING_IMAGE = "ring.png"  # beside images/, which holds the views only
 
 
 def ground_truth(rig, target: Chessboard, poses) -> list[dict]:
@@ -27,6 +28,22 @@ def ground_truth(rig, target: Chessboard, poses) -> list[dict]:
         q, valid = rig.project(transform_points(T, target.points))
         out.append({"T_rig_target": T, "q": q, "valid": valid})
     return out
+
+
+def rim_ring_block(rig, image: str | None = None) -> dict | None:
+    """The dataset's ``rim_ring`` block of a rig with a calibration ring on its rim, or None.
+
+    The calibration points in the base frame, their true pixels (seen
+    directly, ``rig.ring_project``; null where hidden), the ring's design and
+    the image of the pattern.
+    """
+    if not hasattr(rig, "ring_project") or rig.ring["marks"] == 0:
+        return None
+    q, visible = rig.ring_project()
+    return {"marks": rig.ring["marks"], "radius_m": rig.rim, "base_z_m": rig.base_z,
+            "design": {k: v for k, v in rig.ring.items() if k != "marks"},
+            "points": rig.ring_points_base().tolist(), "q_true": _q_to_json(q, visible),
+            **({"image": image} if image else {})}
 
 
 def render_dataset(rig, target: Chessboard, n_views: int, seed: int, out_dir, *,
@@ -47,6 +64,7 @@ def render_dataset(rig, target: Chessboard, n_views: int, seed: int, out_dir, *,
     sampler = PoseSampler(rig, target, pose)
     poses = sampler.sample(n_views, rng)
     views = ground_truth(rig, target, poses)
+    ring = rim_ring_block(rig)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=out_dir.name + ".", dir=out_dir.parent))
     render_info = {"spp": spp, "seed": seed, "pose": sampler.spec, "images": images}
@@ -71,6 +89,13 @@ def render_dataset(rig, target: Chessboard, n_views: int, seed: int, out_dir, *,
                     v["image"] = name
                     if progress:
                         progress(i + 1, len(views))
+                if ring is not None:  # the pattern's own image, no target in view (their Fig. 4)
+                    from .scene import composite_ring
+
+                    img = composite_ring(rig, scene.render_empty(seed=(seed * 1009 + len(views)) % 2**31,
+                                                                  dark=("rim",)))
+                    cv2.imwrite(str(tmp / _RING_IMAGE), apply_realism(img, look, noise))
+                    ring["image"] = _RING_IMAGE
         write_dataset(
             tmp,
             rig=rig.to_dict(),
@@ -82,6 +107,7 @@ def render_dataset(rig, target: Chessboard, n_views: int, seed: int, out_dir, *,
             equivalent=rig.equivalent(),
             priors=rig.priors(),
             caustic=None if rig.central else caustic_extent(rig),
+            rim_ring=ring,
         )
         if out_dir.exists():
             shutil.rmtree(out_dir)

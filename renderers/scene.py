@@ -134,6 +134,25 @@ class TargetScene:
         img = mi.render(self._scene, seed=seed, spp=self.spp)
         return np.array(img, dtype=np.float32)[..., 0]
 
+    def render_empty(self, seed: int = 0, dark: tuple[str, ...] = ()) -> np.ndarray:
+        """Linear radiance image ``(H, W)`` of the scene with the target's pattern dark (not seen).
+
+        ``dark``: more self-lit parts to turn off (e.g. ``"rim"``, the rim band a ring covers).
+        """
+        keys = [k.split(".")[0] + ".emitter.radiance.data" for k in self._keys]
+        keys += [f"{name}.emitter.radiance.value" for name in dark if f"{name}.emitter.radiance.value" in self._params]
+        saved = {k: (type(self._params[k]), np.array(self._params[k])) for k in keys}
+        for k, (kind, v) in saved.items():
+            self._params[k] = kind(np.zeros_like(v))
+        self._params.update()
+        try:
+            img = self.mi.render(self._scene, seed=seed, spp=self.spp)
+        finally:
+            for k, (kind, v) in saved.items():
+                self._params[k] = kind(v)
+            self._params.update()
+        return np.array(img, dtype=np.float32)[..., 0]
+
     def close(self) -> None:
         release_rig(self._rid)
 
@@ -142,6 +161,60 @@ class TargetScene:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def composite_ring(rig, img: np.ndarray, samples: int = 4) -> np.ndarray:
+    """``img`` with the rig's paper ring (``rig.ring_radiance``) drawn where the camera sees it directly.
+
+    Each pixel is a box filter over ``samples x samples`` stratified points
+    (16 by default, as the 16 spp renders). In analytic mode the render holds
+    only what the mirror reflects (rays that miss it weigh 0), so the ring's
+    share adds to it. In mesh mode the ring covers the rim band (render it
+    dark: ``TargetScene.render_empty(dark=("rim",))``), so pixels that see
+    the mirror add the ring's share too; elsewhere the ring covers the mount
+    the render saw, and the render keeps only its uncovered share.
+    """
+    H, W = img.shape
+    offs = (np.arange(samples) + 0.5) / samples - 0.5
+    out = np.asarray(img, dtype=np.float64).copy()
+    mesh = getattr(rig, "parts", None) is not None
+    g = rig.ring
+    # only pixels near the ring's image can see it: the bounding box of its outer circle's image
+    phi = np.linspace(0, 2 * np.pi, 721)
+    r_out = rig.rim + g["width"]
+    P = np.stack([r_out * np.cos(phi), r_out * np.sin(phi), np.full_like(phi, rig.base_z)], -1)
+    pc = (P - rig.C) @ rig.R
+    if np.any(pc[:, 2] <= 0):
+        u0, u1, v0, v1 = 0, W, 0, H
+    else:
+        qo = np.stack([rig.fx * pc[:, 0] / pc[:, 2] + rig.cx, rig.fy * pc[:, 1] / pc[:, 2] + rig.cy], -1)
+        u0, v0 = (max(0, int(np.floor(x)) - 2) for x in qo.min(axis=0))
+        u1, v1 = min(W, int(np.ceil(qo[:, 0].max())) + 3), min(H, int(np.ceil(qo[:, 1].max())) + 3)
+    if u1 <= u0 or v1 <= v0:
+        return out.astype(np.float32)
+    import cv2
+
+    vv, uu = np.mgrid[v0:v1, u0:u1]
+    # supersample only pixels within 2 px of a pixel centre that sees the ring (its parts are wider than that)
+    centre = np.isfinite(rig.ring_radiance(np.stack([uu.ravel(), vv.ravel()], -1))).reshape(uu.shape)
+    near = cv2.dilate(centre.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    uu, vv = uu[near], vv[near]
+    acc = np.zeros(uu.shape)
+    cover = np.zeros(uu.shape)
+    mirror = np.zeros(uu.shape, dtype=bool)
+    for dv in offs:
+        for du in offs:
+            qs = np.stack([uu + du, vv + dv], -1)
+            L = rig.ring_radiance(qs)
+            hit = np.isfinite(L)
+            acc += np.where(hit, L, 0.0)
+            cover += hit
+            if mesh:
+                mirror |= rig.sees_mirror(qs)
+    n = samples * samples
+    patch = out[vv, uu]
+    out[vv, uu] = (np.where(mirror, patch, patch * (1.0 - cover / n)) if mesh else patch) + acc / n
+    return out.astype(np.float32)
 
 
 def to_uint8(img: np.ndarray) -> np.ndarray:

@@ -110,6 +110,7 @@ def crossval_curves(df, out_dir: Path, colors) -> list[tuple[Path, str]]:
         axes[0].set_title("calibration images", fontsize=9)
         axes[1].set_title("validation images", fontsize=9)
         for ax in axes[:2]:
+            ax.set_ylim(bottom=0.0)  # an RMSE is not negative: a std bar below 0 says "spread", not "< 0"
             ax.set_xlabel("number of calibration images")
             ax.set_ylabel("RMSE [px] (mean +- std)")
             ax.grid(alpha=0.3)
@@ -242,4 +243,53 @@ def residual_plots(df, out_dir: Path, colors) -> list[tuple[Path, str]]:
     return out
 
 
-ALL = (heldout_bars, crossval_curves, sweep_plots, ray_angle_maps, residual_plots)
+def single_image(df, out_dir: Path, colors) -> list[tuple[Path, str]]:
+    """Gasparini et al. 2009, Figure 4c: calibration from one image, for the methods that can.
+
+    From the cross-validation stage with one calibration image (each view in
+    turn): per method and view, the RMSE on that image and the RMSE of the
+    other images posed with its intrinsics (mean and standard deviation of
+    their per-view RMSE).
+    """
+    if "split" not in df.columns or not ((df["split"] == "crossval") & (df["cv_train_views"] == 1)).any():
+        return []
+    plt = _plt()
+    one = df[(df["split"] == "crossval") & (df["cv_train_views"] == 1)].copy()
+    one["obs"] = one.apply(obs_label, axis=1)
+    out = []
+    for (rig, obs), g in one.groupby(["rig", "obs"], sort=False):
+        methods = list(dict.fromkeys(g["method"]))
+        fig, axes = plt.subplots(1, len(methods), figsize=(5.0 * len(methods), 3.6), squeeze=False)
+        for ax, m in zip(axes[0], methods):
+            gm = g[g["method"] == m].sort_values("cv_subset")
+            views = [json.loads(t)[0] if isinstance(t, str) and t else j
+                     for t, j in zip(gm.get("train_view_ids", gm["cv_subset"]), gm["cv_subset"])]
+            x = np.arange(len(gm))
+            ok = (gm["status"] == "ok").values
+            tr = np.where(ok, gm["rmse_train_px"].values.astype(float), np.nan)
+            va_mean, va_std = [], []
+            for st, per in zip(gm["status"], gm["heldout_view_rmse_px"]):
+                e = np.array(json.loads(per) if st == "ok" and isinstance(per, str) else [], dtype=float)
+                va_mean.append(float(np.mean(e)) if e.size else np.nan)
+                va_std.append(float(np.std(e)) if e.size else np.nan)
+            ax.bar(x - 0.2, tr, 0.4, color=colors[m], label="calibration image")
+            ax.bar(x + 0.2, va_mean, 0.4, yerr=va_std, color=colors[m], alpha=0.45, hatch="//", capsize=2,
+                   label="other images (mean +- std)")
+            for xi in x[~ok]:
+                ax.text(xi, 0.0, str(gm["status"].values[xi]), rotation=90, ha="center", va="bottom", fontsize=7)
+            ax.set_xticks(x, [str(v) for v in views], fontsize=8)
+            ax.set_xlabel("calibration image (dataset view)")
+            ax.set_ylabel("RMSE [px]")
+            ax.set_title(m, fontsize=9)
+            ax.grid(axis="y", alpha=0.3)
+            ax.legend(fontsize=7)
+        fig.suptitle(f"single-image calibration: {rig}, {obs}", fontsize=10)
+        fig.tight_layout()
+        out.append((_save(fig, out_dir, _slug(f"single_image_{rig}_{obs}")),
+                    f"Single-image calibration on {rig} ({obs}), Gasparini et al. Fig. 4c style: RMSE on the one "
+                    "calibration image and on the other images (posed with its intrinsics), per image; failed "
+                    "calibrations are labelled."))
+    return out
+
+
+ALL = (heldout_bars, crossval_curves, single_image, sweep_plots, ray_angle_maps, residual_plots)

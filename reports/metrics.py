@@ -44,7 +44,7 @@ _metric("projection_diff_max_px", "px", "largest projection difference over the 
 _metric("heldout_invalid_frac", "1", "fraction of held-out corners the calibrated model cannot project (excluded from the RMSE)")
 _metric("xi_abs_err", "1", "|xi - xi_true| against the rig's exact equivalent model")
 _metric("alpha_abs_err", "1", "|alpha - alpha_true| (EUCM, double sphere) against the equivalent model")
-_metric("f_rel_err", "1", "max(|fx/fx_true - 1|, |fy/fy_true - 1|) against the equivalent model")
+_metric("f_rel_err", "1", "max(||fx|/|fx_true| - 1|, ||fy|/|fy_true| - 1|) against the equivalent model (magnitudes: the sign says which way the image is reversed)")
 _metric("c_err_px", "px", "|(cx, cy) - (cx_true, cy_true)|, Euclidean, against the equivalent model")
 _metric("obs_rmse_px", "px", "RMS distance of the observed corners to q_true: the noise in points mode, the detector's error in images mode")
 _metric("views_used", "views", "training views the method actually used (OpenCV omnidir drops some)")
@@ -173,7 +173,8 @@ def parameter_errors(model: str, params: dict, equivalent: dict) -> dict[str, fl
     same family as an equivalent block (``mei`` with ``ucm``; a focal length of
     another model means something else). The principal point is physical, so
     ``c_err_px`` is given against any equivalent block. NaN where nothing
-    compares.
+    compares. Focal lengths are compared in magnitude (the sign of ``fx``
+    only says which way the image is reversed).
     """
     out = {"xi_abs_err": float("nan"), "alpha_abs_err": float("nan"), "f_rel_err": float("nan"),
            "c_err_px": float("nan")}
@@ -184,7 +185,10 @@ def parameter_errors(model: str, params: dict, equivalent: dict) -> dict[str, fl
     anyref = ref or next(iter(equivalent.values()))
     out["c_err_px"] = float(np.hypot(params["cx"] - anyref["cx"], params["cy"] - anyref["cy"]))
     if ref:
-        out["f_rel_err"] = float(max(abs(params["fx"] / ref["fx"] - 1), abs(params["fy"] / ref["fy"] - 1)))
+        # |f|: a 3D target seen through a mirror fits only a reversed image axis (fx < 0, proper poses),
+        # a board the mirror-reversed frame with fx > 0; both are the same camera
+        out["f_rel_err"] = float(max(abs(abs(params["fx"]) / abs(ref["fx"]) - 1),
+                                     abs(abs(params["fy"]) / abs(ref["fy"]) - 1)))
         for name in ("xi", "alpha"):
             if name in ref and name in params:
                 out[f"{name}_abs_err"] = float(abs(params[name] - ref[name]))

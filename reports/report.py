@@ -6,7 +6,8 @@ Writes into the output folder::
                                with the suite file and the environment)
     tables/*.csv, tables/*.tex per-rig run tables and the per-method summary (booktabs)
     figures/*.png, *.pdf       held-out RMSE bars, cross-validation curves, sweeps,
-                               ray-angle heat maps, held-out residual vectors
+                               ray-angle heat maps, held-out residual vectors; with
+                               OUT/unwarp (``[suite.unwarp]``), the unwarped views and their numbers
 
 No metric is recomputed here: every number is a column of the results.
 """
@@ -20,6 +21,7 @@ from . import figures as F
 from . import html as H
 from .metrics import METRICS
 from .tables import main_rows, method_summary, run_table, to_latex, to_markdown
+from .unwarping import unwarp_section
 
 ENV_COLUMNS = ["git_commit", "omnibench_version", "python_version", "numpy_version", "scipy_version",
                "opencv_version", "mitsuba_version", "drjit_version", "suite_sha256"]
@@ -66,6 +68,12 @@ def write_report(results_dir, out_dir=None, suite_text: str | None = None) -> Pa
         md += [f"![{png.stem}](figures/{png.name})", "", f"*{caption}*", ""]
         fig_html.append(H.image_html(png, caption))
     html_sections.append(("Figures", "\n".join(fig_html) or "<p>no successful run to plot</p>"))
+
+    unwarping = unwarp_section(results_dir, out_dir / "figures", _slug)
+    if unwarping:
+        head = "Unwarping (Jeng and Tsai Figs. 12-13)"
+        md += [f"## {head}", ""] + unwarping[0]
+        html_sections.append((head, unwarping[1]))
 
     for rig, g in main_rows(df).groupby("rig", sort=False):
         kind = g["rig_kind"].iloc[0]

@@ -29,8 +29,8 @@ RUN_COLUMNS = [
 
 
 def obs_label(row) -> str:
-    if row["obs_mode"] == "images":
-        return "images"
+    if row["obs_mode"] in ("images", "corners"):  # detected / a toolbox's corners: no added noise
+        return str(row["obs_mode"])
     return f"{row['obs_mode']} sigma={row['sigma_px']:g}"
 
 

@@ -215,7 +215,7 @@ def test_noisy_heldout_matches_opencv_omnidir():
 
 def test_method_interface():
     lin, full = METHODS.get("gasparini-2009-linear"), METHODS.get("gasparini-2009")
-    assert lin.needs == () and full.needs == () and lin.min_views == 3
+    assert lin.needs == ("planar_target",) and full.needs == ("planar_target",) and lin.min_views == 3
     assert lin(iac="para-null-space").min_views == 1
-    with pytest.raises(ValueError):
-        lin(iac="nonsense").calibrate(rig_observations("paracatadioptric", {}, 3, seed=1)[1])
+    with pytest.raises(ValueError, match="iac must be one of"):
+        lin(iac="nonsense")

@@ -63,7 +63,7 @@ def test_method_interface(name):
     cls = METHODS.get(name)
     assert cls.name == name
     assert cls.model in MODELS
-    assert cls.needs == () and cls.min_views == 3
+    assert cls.needs == ("planar_target",) and cls.min_views == 3
     assert isinstance(cls.description, str) and "\n" not in cls.description
 
 

@@ -16,7 +16,7 @@ from test_ba import NOISE_FLOOR_PX, dataset, heldout_rmse
 
 def test_opencv_pinhole_interface():
     cls = METHODS.get("opencv-pinhole")
-    assert cls.model == "pinhole-rational" and cls.min_views == 3 and cls.needs == ()
+    assert cls.model == "pinhole-rational" and cls.min_views == 3 and cls.needs == ("planar_target",)
 
 
 def test_opencv_pinhole_fits_rational_data():

@@ -156,7 +156,7 @@ def test_noisy_heldout_near_the_noise_floor():
 
 def test_method_interface_and_degree():
     cls = METHODS.get("scaramuzza-2006")
-    assert cls.model == "scaramuzza" and cls.needs == () and cls.min_views == 3
+    assert cls.model == "scaramuzza" and cls.needs == ("planar_target",) and cls.min_views == 3
     with pytest.raises(ValueError):
         cls(degree=7)
     obs, _ = synthetic_observations("scaramuzza", TRUE, spread_poses(12, np.radians(80.0), 0.35,

@@ -83,3 +83,12 @@ def test_rig_by_path_relative_to_suite(tmp_path):
 def test_malformed_toml_names_the_file(tmp_path):
     with pytest.raises(ConfigError, match=r"s.toml: malformed TOML"):
         load_suite(write(tmp_path, GOOD + "\n[suite\n"))
+
+
+def test_a_rig_entry_can_bring_its_own_target(tmp_path):
+    text = GOOD + '[rigs.target]\nkind = "corner-cube"\ninner_corners = [5, 5]\n'
+    s = load_suite(write(tmp_path, text))
+    assert s.rigs[0].target["kind"] == "corner-cube" and s.rigs[0].target["inner_corners"] == [5, 5]
+    assert s.target["kind"] == "chessboard"  # the suite's own target is unchanged
+    with pytest.raises(ConfigError, match=r"s.toml:.*target kind"):
+        load_suite(write(tmp_path, GOOD + '[rigs.target]\nkind = "cube"\n'))

@@ -23,6 +23,14 @@ not central and :meth:`project` solves the reflection law (Fermat's
 principle: the mirror point minimising the path camera -> mirror -> point)
 instead of assuming a viewpoint.
 
+``[ring]`` is Jeng and Tsai's calibration pattern (their sec. 3.2, Fig. 3): a
+paper ring in the mirror's base plane (the plane of the rim circle), from the
+rim out to ``rim + width``, with ``marks`` black radial marks whose inner end
+points on the rim circle are the calibration points. The camera sees it
+directly, around the mirror's image: :meth:`ring_project` gives the points'
+true pixels and visibility, :meth:`ring_radiance` what a pixel sees of it
+(the renderer draws it in a separate image of the pattern, ``ring.png``).
+
 ``mirror = "mesh"`` renders the mirror as a conductor mesh with its rim, mount
 and the camera's body, seen by Mitsuba's ``perspective`` sensor at the
 camera's pose (:mod:`omnibench.renderers.mirror_mesh`; square pixels only:
@@ -47,6 +55,17 @@ from ..mirror_mesh import MIRROR_FIELD, MITSUBA_FROM_CAMERA, MirrorParts, mesh_f
 from .fermat import newton_stationary
 
 _BODY_FRONT_M = -0.002  # the camera body's front face, this far behind the centre of projection
+#: radiance of the paper ring and of its marks (the board's white is 0.9)
+RING_RADIANCE = {"paper": 0.85, "mark": 0.04}
+_RIM_TOL = 1e-6  # relative: a calibration point on the rim is not hidden by the rim itself
+
+RING_FIELDS = {
+    "marks": Field(16, "calibration marks on the paper ring around the mirror's rim, evenly spaced (0: no ring)"),
+    "phase": Field(math.pi / 16, "azimuth of the first mark in the mirror frame (from x towards y)", "rad"),
+    "width": Field(0.0, "radial width of the paper ring outwards from the rim circle (0: 0.3 rim_radius)", "m"),
+    "mark_length": Field(0.0, "radial length of a mark from the rim circle (0: 0.15 rim_radius)", "m"),
+    "mark_width": Field(0.0, "width of a mark (0: 0.025 rim_radius)", "m"),
+}
 
 
 def jeng_tsai_2008() -> dict:
@@ -110,6 +129,7 @@ class HypercatadioptricRig(Rig):
         },
         "mirror": MIRROR_FIELD,
         "mesh": mesh_fields("radius of the camera body around the optical axis (0: half the rim radius)"),
+        "ring": RING_FIELDS,
     }
 
     examples = {
@@ -180,6 +200,99 @@ class HypercatadioptricRig(Rig):
     def priors(self) -> dict:
         # the manufacturer's mirror data: shape and size, not the camera's pose
         return {"mirror_shape": {"kind": "hyperboloid", "a": self.a, "b": self.b, "rim_radius": self.rim}}
+
+    # -- the paper ring on the rim (Jeng and Tsai 2008, sec. 3.2) --------------------
+    @property
+    def ring(self) -> dict:
+        """The ring's design (metres, radians): ``marks``, ``phase``, ``width``, ``mark_length``, ``mark_width``."""
+        r, m = self.spec["ring"], self.rim
+        return {"marks": int(r["marks"]), "phase": float(r["phase"]), "width": r["width"] or 0.3 * m,
+                "mark_length": r["mark_length"] or 0.15 * m, "mark_width": r["mark_width"] or 0.025 * m}
+
+    @property
+    def base_z(self) -> float:
+        """The mirror's base plane (its rim circle) in the mirror frame: ``z = b + h - c`` (their ``d``)."""
+        return float(self._mirror_height(self.rim**2))
+
+    def ring_points_base(self) -> np.ndarray:
+        """Calibration points ``(K, 3)`` in the base frame (origin at the rim circle's centre, z = 0).
+
+        The inner end points of the ``K`` marks: on the rim circle, at azimuths
+        ``phase + 2 pi k / K``.
+        """
+        g = self.ring
+        phi = g["phase"] + 2 * np.pi * np.arange(g["marks"]) / max(g["marks"], 1)
+        return np.stack([self.rim * np.cos(phi), self.rim * np.sin(phi), np.zeros_like(phi)], -1)
+
+    def _camera_ray_mirror_t(self, C, d) -> np.ndarray:
+        """Distance along camera rays ``C + t d`` (``d (N, 3)``) to the mirror inside its rim (inf: none)."""
+        a2, b2, c = self.a**2, self.b**2, self.c
+        ez = C[2] + c
+        A = d[:, 2] ** 2 / b2 - (d[:, 0] ** 2 + d[:, 1] ** 2) / a2
+        B = 2.0 * (ez * d[:, 2] / b2 - (C[0] * d[:, 0] + C[1] * d[:, 1]) / a2)
+        Cq = ez * ez / b2 - (C[0] ** 2 + C[1] ** 2) / a2 - 1.0
+        disc = B * B - 4.0 * A * Cq
+        t_best = np.full(len(d), np.inf)
+        with np.errstate(all="ignore"):
+            for sgn in (-1.0, 1.0):
+                t = np.where(np.abs(A) > 1e-30, (-B + sgn * np.sqrt(np.maximum(disc, 0.0))) / (2 * A), -Cq / B)
+                p = C + t[:, None] * d
+                hit = (disc >= 0) & (t > 0) & (p[:, 2] + c > 0) & (p[:, 0] ** 2 + p[:, 1] ** 2 <= self.rim**2)
+                t_best = np.where(hit & (t < t_best), t, t_best)
+        return t_best
+
+    def ring_project(self) -> tuple[np.ndarray, np.ndarray]:
+        """True pixels ``(K, 2)`` of the calibration points, seen directly (no reflection), and visibility.
+
+        Visible: in front of the camera, inside the image, and not hidden
+        behind the mirror (the camera's line of sight meets the mirror no
+        earlier than the point, which lies on the rim itself).
+        """
+        P = self.ring_points_base() + np.array([0.0, 0.0, self.base_z])
+        p_cam = (P - self.C) @ self.R
+        z = p_cam[:, 2]
+        with np.errstate(all="ignore"):
+            q = np.stack([self.fx * p_cam[:, 0] / z + self.cx, self.fy * p_cam[:, 1] / z + self.cy], -1)
+        dist = np.linalg.norm(P - self.C, axis=-1)
+        t_m = self._camera_ray_mirror_t(self.C, (P - self.C) / dist[:, None])
+        visible = (z > 0) & self.in_image(q) & (t_m >= dist * (1.0 - _RIM_TOL))
+        return q, visible
+
+    def sees_mirror(self, q: np.ndarray) -> np.ndarray:
+        """Pixels ``(N, 2)`` whose camera ray meets the mirror inside its rim (whatever it then reflects)."""
+        q = np.asarray(q, dtype=float).reshape(-1, 2)
+        m = np.stack([(q[:, 0] - self.cx) / self.fx, (q[:, 1] - self.cy) / self.fy, np.ones(len(q))], -1)
+        return np.isfinite(self._camera_ray_mirror_t(self.C, normalize(m @ self.R.T)))
+
+    def ring_radiance(self, q: np.ndarray) -> np.ndarray:
+        """Radiance ``(N,)`` of the paper ring seen directly at pixels ``q (N, 2)``; NaN where it is not seen.
+
+        The ring lies in the base plane from the rim circle out to
+        ``rim + width``; a mark is the rectangle ``0 <= s <= mark_length``,
+        ``|n| <= mark_width / 2`` in its radial (``s`` from the rim circle) and
+        tangential (``n``) coordinates. Rays that meet the mirror first see the mirror.
+        """
+        q = np.asarray(q, dtype=float).reshape(-1, 2)
+        g = self.ring
+        out = np.full(len(q), np.nan)
+        if g["marks"] == 0:
+            return out
+        m = np.stack([(q[:, 0] - self.cx) / self.fx, (q[:, 1] - self.cy) / self.fy, np.ones(len(q))], -1)
+        d = normalize(m @ self.R.T)
+        with np.errstate(all="ignore"):
+            t = (self.base_z - self.C[2]) / d[:, 2]
+            P = self.C + t[:, None] * d
+            r = np.hypot(P[:, 0], P[:, 1])
+            seen = (t > 0) & (r >= self.rim) & (r <= self.rim + g["width"])
+            seen &= self._camera_ray_mirror_t(self.C, d) >= t
+            step = 2 * np.pi / g["marks"]
+            k = np.rint((np.arctan2(P[:, 1], P[:, 0]) - g["phase"]) / step)
+            phi = g["phase"] + k * step
+            s = P[:, 0] * np.cos(phi) + P[:, 1] * np.sin(phi) - self.rim
+            n = -P[:, 0] * np.sin(phi) + P[:, 1] * np.cos(phi)
+            mark = (s >= 0) & (s <= g["mark_length"]) & (np.abs(n) <= 0.5 * g["mark_width"])
+        out[seen] = np.where(mark[seen], RING_RADIANCE["mark"], RING_RADIANCE["paper"])
+        return out
 
     # -- the mirror ----------------------------------------------------------------
     def mirror_point(self, xy: np.ndarray) -> np.ndarray:
