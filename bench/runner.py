@@ -51,8 +51,8 @@ from .executors import make_executor
 
 #: bump when the meaning of a results row or of a rendered dataset changes
 RUNNER_VERSION = "3"
-RENDER_VERSION = "3"  # 3: the rim ring (dataset.json rim_ring, ring.png)
-OBSERVE_VERSION = "3"  # 3: Observations.rim_ring
+RENDER_VERSION = "4"  # 3: the rim ring (dataset.json rim_ring); 4: its image ring.png beside images/
+OBSERVE_VERSION = "4"  # 3: Observations.rim_ring; 4: the planar_target / 3d_target priors
 TIMING_COLUMNS = ("time_s", "from_cache")
 
 

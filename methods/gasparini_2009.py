@@ -86,7 +86,7 @@ from omnibench.observations import Observations
 from . import METHODS
 from .base import Calibration
 from .common import split_views, training_rmse
-from .lifted import form_matrix, lift_matrix, lift_points, pair_weights, quadratic_form_coeffs, un_v_sym
+from .lifted import factor_sphere_rows, lift_matrix, lift_points, pair_weights, un_v_sym
 from .models import MODELS
 from .pose import pose_from_bearings, solve_pose
 from .refine import pose_matrix, pose_vector, refine, rotations, skew, stack_views
@@ -180,26 +180,7 @@ def calibration_matrix(omega):
 # -- step 3: xi and the pose -----------------------------------------------------------
 def decompose(H, K):
     """``(G (3, 3), xi2)`` from ``K_hat^-1 H ~ X_xi G_hat`` (``G = [r1 r2 t]`` up to scale and sign)."""
-    N = lift_matrix(np.linalg.inv(K)) @ H
-    # rows in v_sym order (0,0) (1,0) (1,1) (2,0) (2,1) (2,2); row (i,k) ~ (g_i . x)(g_k . x)
-    e0, W0 = np.linalg.eigh(form_matrix(N[0], 3))
-    i0 = int(np.argmax(np.abs(e0)))
-    sign = np.sign(e0[i0])
-    g0 = np.sqrt(abs(e0[i0])) * W0[:, i0]
-    e1, W1 = np.linalg.eigh(form_matrix(N[2], 3))
-    i1 = int(np.argmax(np.abs(e1)))
-    g1 = np.sqrt(abs(e1[i1])) * W1[:, i1]
-    if sign * N[1] @ quadratic_form_coeffs(g1, g0) < 0:
-        g1 = -g1
-    eye = np.eye(3)
-    B = np.concatenate([np.stack([quadratic_form_coeffs(eye[j], g0) for j in range(3)], axis=1),
-                        np.stack([quadratic_form_coeffs(eye[j], g1) for j in range(3)], axis=1)])
-    g2 = np.linalg.lstsq(sign * B, np.concatenate([N[3], N[4]]), rcond=None)[0]
-    P = {(i, k): sign * quadratic_form_coeffs(gi, gk)
-         for i, gi in enumerate((g0, g1, g2)) for k, gk in enumerate((g0, g1, g2))}
-    total = P[0, 0] + P[1, 1] + P[2, 2]
-    xi2 = -float((N[5] - P[2, 2]) @ total / (total @ total))
-    return np.stack([g0, g1, g2]), xi2
+    return factor_sphere_rows(lift_matrix(np.linalg.inv(K)) @ H, 3)
 
 
 def pose_from_G(G):

@@ -86,5 +86,37 @@ def form_matrix(c: np.ndarray, n: int) -> np.ndarray:
     return un_v_sym(c / pair_weights(n), n)
 
 
+def factor_sphere_rows(N: np.ndarray, n: int) -> tuple[np.ndarray, float]:
+    """``(G (3, n), xi^2)`` from ``N ~ X_xi lift(G)`` (``N`` 6 x ``n_hat``; ``G`` up to scale and sign).
+
+    The sphere model's lifted projection after ``K_hat^-1``: ``N = K_hat^-1
+    H_cata`` for a plane (Gasparini et al. 2009, ``n = 3``, ``G = [r1 r2 t]``)
+    or ``K_hat^-1 P_cata`` for 3D points (Puig et al. 2011, ``n = 4``, ``G =
+    [R t]``). Rows in ``v_sym`` order (0,0) (1,0) (1,1) (2,0) (2,1) (2,2); the
+    first five are the quadratic forms ``(g_i . x)(g_k . x)`` of the rows of
+    ``G``: ``g0`` and ``g1`` are the rank-one factors of rows (0,0) and (1,1)
+    (their relative sign from row (1,0)), ``g2`` is linear in rows (2,0) and
+    (2,1); the last row, ``(g2 . x)^2 - xi^2 |G x|^2``, then gives ``xi^2``
+    by least squares.
+    """
+    e0, W0 = np.linalg.eigh(form_matrix(N[0], n))
+    i0 = int(np.argmax(np.abs(e0)))
+    sign = np.sign(e0[i0])
+    g0 = np.sqrt(abs(e0[i0])) * W0[:, i0]
+    e1, W1 = np.linalg.eigh(form_matrix(N[2], n))
+    i1 = int(np.argmax(np.abs(e1)))
+    g1 = np.sqrt(abs(e1[i1])) * W1[:, i1]
+    if sign * N[1] @ quadratic_form_coeffs(g1, g0) < 0:
+        g1 = -g1
+    eye = np.eye(n)
+    B = np.concatenate([np.stack([quadratic_form_coeffs(eye[j], g0) for j in range(n)], axis=1),
+                        np.stack([quadratic_form_coeffs(eye[j], g1) for j in range(n)], axis=1)])
+    g2 = np.linalg.lstsq(sign * B, np.concatenate([N[3], N[4]]), rcond=None)[0]
+    P22 = sign * quadratic_form_coeffs(g2, g2)
+    total = P22 + sign * (quadratic_form_coeffs(g0, g0) + quadratic_form_coeffs(g1, g1))
+    xi2 = -float((N[5] - P22) @ total / (total @ total))
+    return np.stack([g0, g1, g2]), xi2
+
+
 __all__ = ["sym_pairs", "v_sym", "un_v_sym", "pair_weights", "lift_points", "lift_matrix",
-           "quadratic_form_coeffs", "form_matrix"]
+           "quadratic_form_coeffs", "form_matrix", "factor_sphere_rows"]

@@ -78,7 +78,7 @@ from .ba_init import F_GRID, _view_score
 from .base import Calibration
 from .common import split_views, training_rmse
 from .gasparini_2009 import calibration_matrix, image_normaliser
-from .lifted import form_matrix, lift_matrix, lift_points, pair_weights, quadratic_form_coeffs, un_v_sym
+from .lifted import factor_sphere_rows, lift_matrix, lift_points, pair_weights, un_v_sym
 from .models import MODELS
 from .pose import pose_from_bearings
 from .refine import refine, skew
@@ -145,25 +145,7 @@ def iac_from_isotropic_directions(Ps):
 
 def decompose(P, K):
     """``(G (3, 4), xi2)`` from ``K_hat^-1 P_cata ~ X_xi lift(G)`` (``G = [R t]`` up to scale and sign)."""
-    N = lift_matrix(np.linalg.inv(K)) @ P
-    # rows in v_sym order (0,0) (1,0) (1,1) (2,0) (2,1) (2,2); row (i,k) ~ (g_i . P)(g_k . P)
-    e0, W0 = np.linalg.eigh(form_matrix(N[0], 4))
-    i0 = int(np.argmax(np.abs(e0)))
-    sign = np.sign(e0[i0])
-    g0 = np.sqrt(abs(e0[i0])) * W0[:, i0]
-    e1, W1 = np.linalg.eigh(form_matrix(N[2], 4))
-    i1 = int(np.argmax(np.abs(e1)))
-    g1 = np.sqrt(abs(e1[i1])) * W1[:, i1]
-    if sign * N[1] @ quadratic_form_coeffs(g1, g0) < 0:
-        g1 = -g1
-    eye = np.eye(4)
-    B = np.concatenate([np.stack([quadratic_form_coeffs(eye[j], g0) for j in range(4)], axis=1),
-                        np.stack([quadratic_form_coeffs(eye[j], g1) for j in range(4)], axis=1)])
-    g2 = np.linalg.lstsq(sign * B, np.concatenate([N[3], N[4]]), rcond=None)[0]
-    P22 = sign * quadratic_form_coeffs(g2, g2)
-    total = P22 + sign * (quadratic_form_coeffs(g0, g0) + quadratic_form_coeffs(g1, g1))
-    xi2 = -float((N[5] - P22) @ total / (total @ total))
-    return np.stack([g0, g1, g2]), xi2
+    return factor_sphere_rows(lift_matrix(np.linalg.inv(K)) @ P, 4)
 
 
 def pose_from_G(G):

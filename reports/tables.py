@@ -70,28 +70,34 @@ def method_summary(df):
     Model, pattern, criterion, solver; the largest rig field of view it
     calibrated with held-out RMSE under 1 px; median held-out RMSE and mean
     ray-angle error over its successful main-split runs; median time;
-    failure rate (runs whose status is not ok).
+    failure rate (runs attempted whose status is not ok; ``skipped`` runs, where
+    the rig or target could not supply what the method needs, are counted
+    apart). The pattern is the target kind of the runs attempted.
     """
     import pandas as pd
 
     d = main_rows(df)
     rows = []
-    for m, g in d.groupby("method", sort=True):
+    for m, all_runs in d.groupby("method", sort=True):
+        g = all_runs[all_runs["status"] != "skipped"]
         ok = g[g["status"] == "ok"]
         good = ok[ok["rmse_heldout_px"] < 1.0] if "rmse_heldout_px" in ok else ok.iloc[0:0]
         rows.append({
             "method": m,
-            "model": g["model"].iloc[0],
-            "pattern": "chessboard",
-            "criterion": (g["method_criterion"].iloc[0] if "method_criterion" in g and g["method_criterion"].iloc[0]
+            "model": all_runs["model"].iloc[0],
+            "pattern": (", ".join(sorted(set(g["target_kind"].dropna()))) or "-") if "target_kind" in g
+                       else "chessboard",
+            "criterion": (all_runs["method_criterion"].iloc[0]
+                          if "method_criterion" in all_runs and all_runs["method_criterion"].iloc[0]
                           else "reprojection error"),
-            "solver": g["method_solver"].iloc[0] if "method_solver" in g else "",
+            "solver": all_runs["method_solver"].iloc[0] if "method_solver" in all_runs else "",
             "largest FOV < 1 px [deg]": float(good["rig_fov_deg"].max()) if len(good) and "rig_fov_deg" in good else np.nan,
             "held-out RMSE [px] (median)": float(ok["rmse_heldout_px"].median()) if len(ok) else np.nan,
             "ray angle [deg] (mean)": float(ok["ray_angle_error_deg"].mean()) if len(ok) and "ray_angle_error_deg" in ok else np.nan,
             "time [s] (median)": float(ok["time_s"].median()) if len(ok) else np.nan,
-            "failure rate": float((g["status"] != "ok").mean()),
+            "failure rate": float((g["status"] != "ok").mean()) if len(g) else np.nan,
             "runs": len(g),
+            "skipped": int((all_runs["status"] == "skipped").sum()),
         })
     return pd.DataFrame(rows)
 

@@ -1,9 +1,7 @@
 """Reports from results alone: every view, tables in three formats, a page that loads."""
 
 import json
-import re
 import shutil
-import subprocess
 
 import pandas as pd
 import pytest
@@ -105,18 +103,9 @@ def test_report_reads_results_only(report, tmp_path):
     assert (tmp_path / "figures" / "crossval_hyper_points_sigma_0.3.png").is_file()
 
 
-def test_html_report_loads_in_headless_chromium(report):
-    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
-    if chromium is None:
-        pytest.skip("chromium is not installed (make setup installs it as root)")
+def test_html_report_loads_in_headless_chromium(report, html_selfcheck):
     out, _ = report
-    proc = subprocess.run(
-        [chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-         "--virtual-time-budget=10000", "--dump-dom", (out / "report.html").as_uri()],
-        capture_output=True, text=True, timeout=120)
-    m = re.search(r'<div id="omnibench-selfcheck"([^>]*)>', proc.stdout)
-    assert m, proc.stderr[-2000:]
-    attrs = dict(re.findall(r'data-(\w+)="([^"]*)"', m.group(1)))
+    attrs = html_selfcheck(out / "report.html")
     assert attrs["status"] == "done"
     n_figs = len(list((out / "figures").glob("*.png")))
     assert int(attrs["images"]) == n_figs >= 5

@@ -2,8 +2,6 @@
 
 import json
 import re
-import shutil
-import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -138,7 +136,7 @@ def test_suite_unwarp_validates_its_names(tmp_path, old, new, says):
         load_suite(_suite(tmp_path, SUITE.replace(old, new)))
 
 
-def test_end_to_end_run_and_report(tmp_path):
+def test_end_to_end_run_and_report(tmp_path, html_selfcheck):
     from omnibench.bench.runner import run_suite
     from omnibench.reports.report import write_report
 
@@ -155,15 +153,6 @@ def test_end_to_end_run_and_report(tmp_path):
     md = (out / "report.md").read_text()
     assert "## Unwarping" in md and "svp-nominal" in md
     assert (out / "figures" / "unwarp_views_jt.png").is_file()
-    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
-    if chromium is None:
-        return
-    proc = subprocess.run(
-        [chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-         "--virtual-time-budget=10000", "--dump-dom", (out / "report.html").as_uri()],
-        capture_output=True, text=True, timeout=120)
-    m = re.search(r'<div id="omnibench-selfcheck"([^>]*)>', proc.stdout)
-    assert m, proc.stderr[-2000:]
-    attrs = dict(re.findall(r'data-(\w+)="([^"]*)"', m.group(1)))
+    attrs = html_selfcheck(out / "report.html")
     assert attrs["status"] == "done" and attrs["broken"] == "0" and attrs["errors"] == "0"
     assert int(attrs["images"]) == len(list((out / "figures").glob("*.png")))
