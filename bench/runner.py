@@ -176,12 +176,16 @@ def evaluate(method, train_obs, heldout_obs, equivalent: dict, rays: dict | None
             row[f"p_{k}"] = val
     row["info"] = json.dumps(cal.info, default=str)
     if diff:
-        row.update(_halves_diff(method, train_obs, rays))
+        row.update(_halves_diff(method, train_obs, rays, maps))
     return row
 
 
-def _halves_diff(method, train_obs, rays) -> dict:
-    """Projection difference between calibrations on the even and the odd training views."""
+def _halves_diff(method, train_obs, rays, maps: bool = False) -> dict:
+    """Projection difference between calibrations on the even and the odd training views.
+
+    ``maps`` adds the per-pixel difference (``projection_diff_map``: ``u``,
+    ``v``, ``px``) for the report's heat maps.
+    """
     ids = train_obs.view_ids
     halves = [train_obs.subset(ids[0::2]), train_obs.subset(ids[1::2])]
     if min(len(h.views) for h in halves) < method.min_views:
@@ -196,7 +200,10 @@ def _halves_diff(method, train_obs, rays) -> dict:
         w, h = train_obs.image_size
         q = np.stack(np.meshgrid(np.arange(8, w, 16.0), np.arange(8, h, 16.0)), -1).reshape(-1, 2)
     d = projection_diff(cal_a, cal_b, q)
-    d.pop("diff_px")
+    px = d.pop("diff_px")
+    if maps:
+        d["projection_diff_map"] = json.dumps({"u": q[:, 0].tolist(), "v": q[:, 1].tolist(),
+                                               "px": [None if not np.isfinite(x) else round(float(x), 5) for x in px]})
     return d
 
 
@@ -247,7 +254,8 @@ def prepare_datasets(suite, out_dir: Path, cache: Cache, log) -> list[dict]:
     from omnibench.renderers.targets import load_target
 
     s = suite.spec
-    need_images = any(o["mode"] == "images" for o in suite.observations)
+    need_images = {e.name: any(o["mode"] == "images" for o in (e.observations or suite.observations))
+                   for e in suite.rigs}
     out = []
     for entry in suite.rigs:
         for rep in range(s["repetitions"]):
@@ -259,7 +267,7 @@ def prepare_datasets(suite, out_dir: Path, cache: Cache, log) -> list[dict]:
                 continue
             seed = derived_seed(s["seed"], entry.name, rep, "dataset")
             target = load_target(entry.target or suite.target)
-            k = _dataset_key(entry, target, s, suite.pose, seed, need_images)
+            k = _dataset_key(entry, target, s, suite.pose, seed, need_images[entry.name])
             folder = cache.dataset_dir(k) or (out_dir / "datasets" / f"{entry.name}-rep{rep}")
             if (folder / "dataset.json").is_file():
                 cache.hits["datasets"] += 1
@@ -267,7 +275,7 @@ def prepare_datasets(suite, out_dir: Path, cache: Cache, log) -> list[dict]:
                 cache.misses["datasets"] += 1
                 t0 = time.perf_counter()
                 render_dataset(entry.rig, target, s["views"], seed, folder, spp=s["spp"],
-                               images=need_images, pose=suite.pose, realism=s["render"])
+                               images=need_images[entry.name], pose=suite.pose, realism=s["render"])
                 log(f"[{entry.name} rep {rep}] rendered {s['views']} views in {time.perf_counter() - t0:.1f} s")
             if folder != link:
                 link.parent.mkdir(parents=True, exist_ok=True)
@@ -292,7 +300,8 @@ def plan_tasks(suite, datasets: list[dict], cache: Cache, log) -> list[dict]:
         entry, rep, ds = d["entry"], d["rep"], d["dataset"]
         rays = _true_rays(entry, ds)
         train, held = split_views(len(ds.views), s["heldout_fraction"], derived_seed(s["seed"], entry.name, rep, "split"))
-        for oi, o in enumerate(suite.observations):
+        diff_here = s["projection_diff"] and (not s["projection_diff_rigs"] or entry.name in s["projection_diff_rigs"])
+        for oi, o in enumerate(entry.observations or suite.observations):
             obs_seed = derived_seed(s["seed"], entry.name, rep, "noise", oi)
             ok_ = key("obs", OBSERVE_VERSION, d["key"], o, obs_seed)
             cached = cache.get_pickle("observations", ok_)
@@ -337,13 +346,13 @@ def plan_tasks(suite, datasets: list[dict], cache: Cache, log) -> list[dict]:
                         "ident": {**ident, "split": split, "cv_train_views": k, "cv_subset": j,
                                   "train_view_ids": json.dumps([int(i) for i in tr])},
                         "calib_key": key("calib", RUNNER_VERSION, ok_, tr, he, name, mspec, getattr(cls, "version", "1"),
-                                         lib_versions, s["projection_diff"] and split == "main"),
+                                         lib_versions, diff_here and split == "main"),
                         "skip": (f"needs {', '.join(missing)}, which this rig or target cannot supply" if missing
                                  else unusable or absent or None),
                         "payload": {"method": mspec["kind"], "method_kwargs": mspec["kwargs"],
                                     "train": obs.subset(tr), "heldout": obs.subset(he),
                                     "equivalent": ds.equivalent, "rays": rays, "maps": split == "main",
-                                    "diff": split == "main" and s["projection_diff"]},
+                                    "diff": split == "main" and diff_here},
                         "label": f"[{entry.name} rep {rep}] {o['mode']} sigma={o['sigma_px']} {name}"
                                  + (f" cv {k} views #{j}" if split == "crossval" else ""),
                     })

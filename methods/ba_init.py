@@ -29,7 +29,7 @@ F_GRID = np.geomspace(0.05, 4.0, 28)
 _XI0 = 1.0
 
 
-def _view_score(ucm, params, view):
+def view_score(ucm, params, view):
     """Median reprojection error (px) of one view posed linearly, and the pose (or None)."""
     v, ok = ucm.unproject(params, view.image_points)
     try:
@@ -59,7 +59,7 @@ def scan_focal(views, image_size):
         params = np.array([f, f, (W - 1) / 2.0, (H - 1) / 2.0, _XI0])
         scores, poses = [], {}
         for i, view in enumerate(views):
-            s, T = _view_score(ucm, params, view)
+            s, T = view_score(ucm, params, view)
             scores.append(min(s, diag))
             if T is not None and np.isfinite(s):
                 poses[i] = T

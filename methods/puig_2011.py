@@ -74,7 +74,7 @@ from omnibench.errors import CalibrationFailed
 from omnibench.observations import Observations
 
 from . import METHODS
-from .ba_init import F_GRID, _view_score
+from .ba_init import F_GRID, view_score
 from .base import Calibration
 from .common import split_views, training_rmse
 from .gasparini_2009 import calibration_matrix, image_normaliser
@@ -230,7 +230,7 @@ def focal_scan(views, image_size):
             params = np.array([sign * f, f, (W - 1) / 2.0, (H - 1) / 2.0, 1.0])
             scored = []
             for v in views:  # a wrong sign of fx cannot pose a 3D target: stop at the first such view
-                scored.append(_view_score(ucm, params, v))
+                scored.append(view_score(ucm, params, v))
                 if scored[-1][1] is None:
                     break
             if scored[-1][1] is None:

@@ -25,9 +25,14 @@ def _plt():
 
 
 def method_colors(df) -> dict[str, tuple]:
+    """One colour per method (sorted by name), the same in every figure of a report."""
     plt = _plt()
-    cmap = plt.get_cmap("tab10" if df["method"].nunique() <= 10 else "tab20")
-    return {m: cmap(i % cmap.N) for i, m in enumerate(sorted(df["method"].unique()))}
+    methods = sorted(df["method"].unique())
+    if len(methods) <= 10:
+        palette = list(plt.get_cmap("tab10").colors)
+    else:  # tab20, then tab20b: 40 distinct colours before any repeats
+        palette = list(plt.get_cmap("tab20").colors) + list(plt.get_cmap("tab20b").colors)
+    return {m: palette[i % len(palette)] for i, m in enumerate(methods)}
 
 
 def _slug(s: str) -> str:
@@ -139,6 +144,11 @@ def _sweep_x(value: str) -> float:
 
 
 def sweep_plots(df, out_dir: Path, colors) -> list[tuple[Path, str]]:
+    """One figure per sweep: a row per observation mode, held-out RMSE and ray-angle error, a line per method.
+
+    Markers cycle with the colours so that methods sharing a colour (more
+    than 20) still differ.
+    """
     if "sweep" not in df.columns or not (df["sweep"] != "").any():
         return []
     plt = _plt()
@@ -147,26 +157,42 @@ def sweep_plots(df, out_dir: Path, colors) -> list[tuple[Path, str]]:
     d["obs"] = d.apply(obs_label, axis=1)
     d["x"] = d["sweep_value"].map(_sweep_x)
     out = []
-    styles = ["-", "--", ":", "-."]
+    markers = "osD^v<>ph*"
+    order = {m: i for i, m in enumerate(sorted(colors))}
     for sweep, g in d.groupby("sweep", sort=False):
         field = g["sweep_field"].iloc[0]
+        if field == "sigma_px":  # a noise sweep: the observation mode is the swept value, one line per method
+            g = g.assign(obs="points")
         metrics = [m for m in ("rmse_heldout_px", "ray_angle_error_deg") if m in g and g[m].notna().any()]
-        fig, axes = plt.subplots(1, len(metrics), figsize=(5.5 * len(metrics), 3.8), squeeze=False)
-        for ax, metric in zip(axes[0], metrics):
-            for (m, obs), gm in g.groupby(["method", "obs"]):
-                s = gm.groupby("x")[metric].mean()
-                ls = styles[list(dict.fromkeys(g["obs"])).index(obs) % len(styles)]
-                ax.plot(s.index, s.values, ls, marker="o", ms=3, color=colors[m], label=f"{m} ({obs})")
-            ax.set_xlabel(f"{field} (norm)" if g["sweep_value"].str.startswith("[").any() else field)
-            ax.set_ylabel({"rmse_heldout_px": "held-out RMSE [px]", "ray_angle_error_deg": "ray-angle error [deg]"}[metric])
-            ax.set_yscale("log")
-            ax.grid(alpha=0.3)
-        handles, labels = axes[0][0].get_legend_handles_labels()
+        modes = list(dict.fromkeys(g["obs"]))
+        fig, axes = plt.subplots(len(modes), len(metrics), figsize=(5.5 * len(metrics), 3.4 * len(modes)),
+                                 squeeze=False)
+        for row, obs in zip(axes, modes):
+            go = g[g["obs"] == obs]
+            for ax, metric in zip(row, metrics):
+                for m, gm in go.groupby("method"):
+                    sm = gm.groupby("x")[metric].mean()
+                    ax.plot(sm.index, sm.values, "-", marker=markers[(order.get(m, 0) // 10) % len(markers)], ms=3,
+                            color=colors[m], label=m)
+                unit = {"translation": " [m]", "rotation": " [rad]"}.get(field.split(".")[-1], "")
+                ax.set_xlabel(f"{field}, norm{unit}" if g["sweep_value"].str.startswith("[").any()
+                              else "corner noise sigma [px]" if field == "sigma_px"
+                              else "field of view [deg]" if field.endswith("fov_deg") else field)
+                ax.set_ylabel({"rmse_heldout_px": "held-out RMSE [px]",
+                               "ray_angle_error_deg": "ray-angle error [deg]"}[metric])
+                ax.set_title(obs, fontsize=9)
+                ax.set_yscale("log")
+                ax.grid(alpha=0.3)
+        by_label = {}
+        for ax in axes.flat:
+            for h, lab in zip(*ax.get_legend_handles_labels()):
+                by_label.setdefault(lab, h)
         fig.suptitle(f"sweep: {sweep}", fontsize=10)
         fig.tight_layout()
-        fig.legend(handles, labels, loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=7, frameon=False)
+        fig.legend(list(by_label.values()), list(by_label.keys()), loc="center left", bbox_to_anchor=(1.0, 0.5),
+                   fontsize=7, frameon=False)
         out.append((_save(fig, out_dir, _slug(f"sweep_{sweep}")), f"Sweep {sweep}: error against {field}, "
-                    "one line per method and observation mode."))
+                    "one row per observation mode, one line per method."))
     return out
 
 
@@ -204,6 +230,47 @@ def ray_angle_maps(df, out_dir: Path, colors) -> list[tuple[Path, str]]:
         fig.suptitle(f"ray-angle error over the image: {rig} ({obs})", fontsize=10)
         out.append((_save(fig, out_dir, _slug(f"rayangle_{rig}")), f"Ray-angle error per pixel on {rig} ({obs}): "
                     "the angle between each pixel's calibrated and true ray, after the best aligning rotation."))
+    return out
+
+
+def projection_diff_maps(df, out_dir: Path, colors) -> list[tuple[Path, str]]:
+    """mrcal-style heat maps: per pixel, how far two calibrations from disjoint halves of the views disagree."""
+    if "projection_diff_map" not in df.columns:
+        return []
+    plt = _plt()
+    d = main_rows(df)
+    d = d[(d["status"] == "ok") & d["projection_diff_map"].notna()]
+    out = []
+    for rig, g in d.groupby("rig", sort=False):
+        obs = _pick_obs(g)
+        g = g[g.apply(obs_label, axis=1) == obs]
+        if g.empty:
+            continue
+        n = len(g)
+        ncol = min(n, 6)
+        nrow = -(-n // ncol)
+        fig, axes = plt.subplots(nrow, ncol, figsize=(3.6 * ncol, 3.2 * nrow), squeeze=False)
+        maps = [json.loads(s) for s in g["projection_diff_map"]]
+        allv = np.concatenate([np.array(m["px"], dtype=float) for m in maps])
+        fin = allv[np.isfinite(allv)]
+        vmax = float(np.percentile(fin, 99)) if fin.size else 1.0  # a few wild pixels must not wash it out
+        sc = None
+        for ax, (_, r), m in zip(axes.flat, g.iterrows(), maps):
+            sc = ax.scatter(m["u"], m["v"], c=np.array(m["px"], dtype=float), s=4, marker="s", cmap="magma",
+                            vmin=0, vmax=vmax)
+            ax.set_title(f"{r['method']}\nmean {r['projection_diff_px']:.3g} px", fontsize=8)
+            ax.set_aspect("equal")
+            ax.invert_yaxis()
+            ax.set_xlabel("u [px]")
+            ax.set_ylabel("v [px]")
+        for ax in list(axes.flat)[n:]:
+            ax.set_visible(False)
+        if sc is not None:
+            fig.colorbar(sc, ax=axes.ravel().tolist(), label="projection difference [px] (99th pct. scale)")
+        fig.suptitle(f"projection difference of two half-calibrations: {rig} ({obs})", fontsize=10)
+        out.append((_save(fig, out_dir, _slug(f"projdiff_{rig}")), f"Projection difference on {rig} ({obs}), "
+                    "mrcal-style: each pixel unprojected by the calibration from the even training views, "
+                    "rotated by the best aligning rotation and projected by the one from the odd views."))
     return out
 
 
@@ -292,4 +359,5 @@ def single_image(df, out_dir: Path, colors) -> list[tuple[Path, str]]:
     return out
 
 
-ALL = (heldout_bars, crossval_curves, single_image, sweep_plots, ray_angle_maps, residual_plots)
+ALL = (heldout_bars, crossval_curves, single_image, sweep_plots, ray_angle_maps, projection_diff_maps,
+       residual_plots)

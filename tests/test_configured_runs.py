@@ -135,3 +135,35 @@ def test_target_decides_which_methods_run(tmp_path):
     # a prior that is there but does not fit: a paraboloid for the hyperbolic method
     assert st[("para-board", "jeng-tsai-2008")] == (
         "skipped", "needs a hyperboloidal mirror_shape, the rig's mirror is a paraboloid")
+
+
+def test_noise_sweep_runs_one_observation_per_sigma(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text(textwrap.dedent("""\
+        [suite]
+        name = "noise"
+        seed = 5
+        views = 5
+        methods = ["ba-ucm"]
+        [[suite.observations]]
+        mode = "images"
+        [[sweeps]]
+        name = "noise"
+        field = "sigma_px"
+        values = [0.0, 0.5, 1.0]
+        [sweeps.rig]
+        kind = "paracatadioptric"
+        """))
+    out = tmp_path / "out"
+    df = run_suite(load_suite(p), out, quiet=True, jobs=1, cache_dir=tmp_path / "cache")
+    main = df[df["split"] == "main"].sort_values("sigma_px")
+    # the sweep's own observation (points, its sigma) replaces the suite's images mode: nothing rendered
+    assert list(main["obs_mode"]) == ["points"] * 3 and list(main["sigma_px"]) == [0.0, 0.5, 1.0]
+    assert (main["status"] == "ok").all()
+    assert main["rmse_heldout_px"].iloc[0] < 1e-6 < main["rmse_heldout_px"].iloc[1] < main["rmse_heldout_px"].iloc[2]
+    assert not list((out / "datasets").glob("*/images/*.png"))
+    write_report(out)
+    assert (out / "figures" / "sweep_noise.png").is_file()
+    with pytest.raises(ConfigError, match=r"sigma_px values are numbers >= 0"):
+        p.write_text(p.read_text().replace("values = [0.0, 0.5, 1.0]", "values = [-1.0]"))
+        load_suite(p)

@@ -3,6 +3,7 @@
 import json
 import shutil
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -126,3 +127,6 @@ def test_projection_diff_between_halves(tmp_path):
     assert 0.01 < r.projection_diff_px < 100  # includes extrapolation far from the 4-view halves
     write_report(tmp_path / "out2")
     assert "halves diff [px]" in (tmp_path / "out2" / "report.md").read_text()
+    m = json.loads(r.projection_diff_map)  # the per-pixel map behind the heat map, same mean
+    assert np.nanmean(np.array(m["px"], dtype=float)) == pytest.approx(r.projection_diff_px, rel=1e-3)
+    assert list((tmp_path / "out2" / "figures").glob("projdiff_*.png"))
