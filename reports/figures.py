@@ -252,12 +252,18 @@ def projection_diff_maps(df, out_dir: Path, colors) -> list[tuple[Path, str]]:
         fig, axes = plt.subplots(nrow, ncol, figsize=(3.6 * ncol, 3.2 * nrow), squeeze=False)
         maps = [json.loads(s) for s in g["projection_diff_map"]]
         allv = np.concatenate([np.array(m["px"], dtype=float) for m in maps])
-        fin = allv[np.isfinite(allv)]
-        vmax = float(np.percentile(fin, 99)) if fin.size else 1.0  # a few wild pixels must not wash it out
+        fin = allv[np.isfinite(allv) & (allv > 0)]
+        # a log scale: good and bad calibrations differ by orders of magnitude; the 1st-99th
+        # percentiles, so that a few wild pixels do not wash the rest out
+        from matplotlib.colors import LogNorm
+
+        lo, hi = (np.percentile(fin, [1, 99]) if fin.size else (1e-3, 1.0))
+        norm = LogNorm(vmin=max(float(lo), 1e-4), vmax=max(float(hi), 2 * max(float(lo), 1e-4)))
         sc = None
         for ax, (_, r), m in zip(axes.flat, g.iterrows(), maps):
-            sc = ax.scatter(m["u"], m["v"], c=np.array(m["px"], dtype=float), s=4, marker="s", cmap="magma",
-                            vmin=0, vmax=vmax)
+            px = np.array(m["px"], dtype=float)
+            sc = ax.scatter(m["u"], m["v"], c=np.clip(px, norm.vmin, None), s=4, marker="s", cmap="magma",
+                            norm=norm)
             ax.set_title(f"{r['method']}\nmean {r['projection_diff_px']:.3g} px", fontsize=8)
             ax.set_aspect("equal")
             ax.invert_yaxis()
@@ -266,7 +272,7 @@ def projection_diff_maps(df, out_dir: Path, colors) -> list[tuple[Path, str]]:
         for ax in list(axes.flat)[n:]:
             ax.set_visible(False)
         if sc is not None:
-            fig.colorbar(sc, ax=axes.ravel().tolist(), label="projection difference [px] (99th pct. scale)")
+            fig.colorbar(sc, ax=axes.ravel().tolist(), label="projection difference [px] (log scale)")
         fig.suptitle(f"projection difference of two half-calibrations: {rig} ({obs})", fontsize=10)
         out.append((_save(fig, out_dir, _slug(f"projdiff_{rig}")), f"Projection difference on {rig} ({obs}), "
                     "mrcal-style: each pixel unprojected by the calibration from the even training views, "
