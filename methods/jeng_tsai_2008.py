@@ -89,6 +89,7 @@ from .refine import ReprojectionProblem, pose_matrix, refine, solve
 
 _MIN_POINTS_PER_VIEW = 12
 _MIN_RING_POINTS = 6
+_START_JUDGE_VIEWS = 4  # boards on which the two rim-ring starts (f from the central fit / the ring) compete
 #: where the camera's pose starts: the paper's rim ring where observed (else the central fit), or either
 STARTS = ("auto", "rim-ring", "central")
 _FLIP = np.array([1.0, 1.0, -1.0])
@@ -467,7 +468,7 @@ class JengTsai2008:
     solver = "Levenberg-Marquardt through the exact reflection"  # for the report's method table
     needs: tuple[str, ...] = ("mirror_shape",)
     min_views = 3
-    version = "2"  # the cache key: 2 = the rim-ring start and the ring in the refinement
+    version = "3"  # the cache key: 2 = the rim-ring start and the ring in the refinement; 3 = starts judged on 4 boards
 
     def __init__(self, distortion: bool = False, max_nfev: int = 200, start: str = "auto",
                  ring_in_refinement: bool = True):
@@ -618,14 +619,23 @@ class JengTsai2008:
         except CalibrationFailed:
             free = None
         choice = {"central_f_px": float(central_params[0]) if central_params is not None else None}
+        # the candidates are compared on a few boards (posing through the exact model is the cost of
+        # this step), the winner's boards are all posed afterwards
+        judge = np.unique(np.linspace(0, len(views) - 1, min(len(views), _START_JUDGE_VIEWS)).round().astype(int))
+        j_views, j_poses = [views[i] for i in judge], [central_poses[i] for i in judge]
+        candidates = [(s_, c_) for s_, c_ in (("the central fit", tsai), ("the ring", free))
+                      if c_ is not None and c_["fx"] > 0]
         best = None
-        for source, cand in (("the central fit", tsai), ("the ring", free)):
-            if cand is None or not cand["fx"] > 0:
-                continue
+        for source, cand in candidates:
             p = ring_start_params(cls, cand, a, b, rim, *pp)
             try:
-                poses = self._pose_views(cls, p, views, central_poses, always=True)
-                cost = self._start_cost(cls, p, views, poses, ring)
+                if len(candidates) > 1 and len(judge) < len(views):
+                    cost = self._start_cost(cls, p, j_views, self._pose_views(cls, p, j_views, j_poses, always=True),
+                                            ring)
+                    poses = None
+                else:
+                    poses = self._pose_views(cls, p, views, central_poses, always=True)
+                    cost = self._start_cost(cls, p, views, poses, ring)
             except CalibrationFailed:  # a board this start cannot pose
                 poses, cost = None, float("inf")
             choice["ring_f_px" if source == "the ring" else "central_cost_px2"] = (
@@ -641,6 +651,14 @@ class JengTsai2008:
             info["ring_start_failed"] = "no rim-ring start reprojects every board corner"
             return None
         _, source, tsai, params, poses = best
+        if poses is None:
+            try:
+                poses = self._pose_views(cls, params, views, central_poses, always=True)
+            except CalibrationFailed as e:
+                if self.start == "rim-ring":
+                    raise
+                info["ring_start_failed"] = f"a board could not be posed from the rim-ring start ({e.reason})"
+                return None
         info["start"] = (f"rim-ring: Tsai's coplanar method on {len(ring)} of {ring.marks} ring points "
                          f"(f from {source}, principal point at the image centre, kappa "
                          f"{'free' if self.distortion else 'fixed at 0'})")
