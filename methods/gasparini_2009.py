@@ -86,10 +86,10 @@ from omnibench.observations import Observations
 from . import METHODS
 from .base import Calibration
 from .common import split_views, training_rmse
-from .lifted import factor_sphere_rows, lift_matrix, lift_points, pair_weights, un_v_sym
+from .lifted import factor_sphere_rows, lift_matrix, lifted_dlt, pair_weights, un_v_sym
 from .models import MODELS
 from .pose import pose_from_bearings, solve_pose
-from .refine import pose_matrix, pose_vector, refine, rotations, skew, stack_views
+from .refine import pose_matrix, pose_vector, refine, rotations, stack_views
 
 IAC_CHOICES = ("auto", "circular-points", "para-null-space")
 _MIN_POINTS_PER_VIEW = 12  # 35 unknowns, 3 equations per corner
@@ -102,14 +102,6 @@ _RAY_MAX_NFEV = 30
 
 
 # -- step 1: the catadioptric homography ---------------------------------------------
-def _normaliser(points2d):
-    """Similarity ``M (3, 3)``: centroid to the origin, RMS distance sqrt(2)."""
-    c = points2d.mean(axis=0)
-    rms = np.sqrt(np.mean(np.sum((points2d - c) ** 2, axis=1)))
-    s = np.sqrt(2.0) / rms if rms > 0 else 1.0
-    return np.array([[s, 0.0, -s * c[0]], [0.0, s, -s * c[1]], [0.0, 0.0, 1.0]])
-
-
 def image_normaliser(image_size):
     """``N (3, 3)``: pixels to coordinates centred on the image, half-diagonal 1."""
     W, H = image_size
@@ -120,22 +112,12 @@ def image_normaliser(image_size):
 def catadioptric_homography(board_xy, q):
     """``H_cata (6, 6)`` from board points ``(N, 2)`` (metres) and image points ``q (N, 2)``.
 
-    Both point sets are normalised (their own centroid and scale) before the
-    DLT; the result maps ``x_hat`` of the metric board coordinates to
-    ``v_sym(Omega)`` in the coordinates of ``q``. Returns ``(H, ratio)``: the
-    smallest singular value over the second smallest (a conditioning figure).
+    The lifted DLT (:func:`~omnibench.methods.lifted.lifted_dlt`): maps
+    ``x_hat`` of the metric board coordinates to ``v_sym(Omega)`` in the
+    coordinates of ``q``. Returns ``(H, ratio)``: the smallest singular value
+    over the second smallest (a conditioning figure).
     """
-    M, Nq = _normaliser(board_xy), _normaliser(q)
-    x = np.concatenate([board_xy, np.ones((len(board_xy), 1))], axis=1) @ M.T
-    qh = np.concatenate([q, np.ones((len(q), 1))], axis=1) @ Nq.T
-    L = lift_matrix(skew(qh))  # (N, 6, 6), rank 3 each
-    A = np.einsum("nra,nb->nrab", L, lift_points(x)).reshape(-1, 36)
-    # the null vector from the normal matrix (36 x 36): LAPACK's SVD of the tall A is
-    # 100x slower where BLAS threads compete for cores; squaring the condition
-    # costs about 1e-6 relative in H on exact data, which the refinement removes
-    e, W = np.linalg.eigh(A.T @ A)
-    H = lift_matrix(np.linalg.inv(Nq)) @ W[:, 0].reshape(6, 6) @ lift_matrix(M)
-    return H / np.linalg.norm(H), float(np.sqrt(max(e[0], 0.0) / e[1]))
+    return lifted_dlt(board_xy, q)
 
 
 # -- step 2: the image of the absolute conic -------------------------------------------
@@ -181,6 +163,30 @@ def calibration_matrix(omega):
 def decompose(H, K):
     """``(G (3, 3), xi2)`` from ``K_hat^-1 H ~ X_xi G_hat`` (``G = [r1 r2 t]`` up to scale and sign)."""
     return factor_sphere_rows(lift_matrix(np.linalg.inv(K)) @ H, 3)
+
+
+def sphere_intrinsics(omega, Nrm, Ms, n: int, who: str):
+    """The unified model's ``(params (5,), K, [(G, xi2)] per view, xi2 (V,))`` from the IAC and the views' lifted maps.
+
+    ``omega`` and the lifted maps ``Ms`` (``H_cata``, ``n = 3``; Puig's
+    ``P_cata``, ``n = 4``) are in the image coordinates of ``Nrm``
+    (:func:`image_normaliser`). ``K`` by Cholesky of ``omega``, each map
+    factored (:func:`~omnibench.methods.lifted.factor_sphere_rows`), ``xi`` the
+    median of the views' ``xi^2``. Raises CalibrationFailed (``who:``) where
+    ``omega`` is not definite or the intrinsics are not valid.
+    """
+    K_n = calibration_matrix(omega)
+    if K_n is None:
+        raise CalibrationFailed(f"{who}: the image of the absolute conic is not definite")
+    K = np.linalg.inv(Nrm) @ K_n
+    K = K / K[2, 2]
+    decomposed = [factor_sphere_rows(lift_matrix(np.linalg.inv(K_n)) @ M, n) for M in Ms]
+    xi2 = np.array([d[1] for d in decomposed])
+    xi = float(np.sqrt(max(np.median(xi2), 0.0)))
+    params = np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2], xi])
+    if not (np.all(np.isfinite(params)) and params[0] > 0 and params[1] > 0):
+        raise CalibrationFailed(f"{who}: invalid linear intrinsics {params.tolist()}")
+    return params, K, decomposed, xi2
 
 
 def pose_from_G(G):
@@ -229,17 +235,7 @@ def linear_calibration(views, image_size, iac: str = "auto"):
         omega = iac_from_null_space(Hs)
     else:
         raise ValueError(f"iac must be 'auto', 'circular-points' or 'para-null-space', got {iac!r}")
-    K_n = calibration_matrix(omega)
-    if K_n is None:
-        raise CalibrationFailed("gasparini: the image of the absolute conic is not definite")
-    K = np.linalg.inv(Nrm) @ K_n
-    K = K / K[2, 2]
-    decomposed = [decompose(H, K_n) for H in Hs]
-    xi2 = np.array([d[1] for d in decomposed])
-    xi = float(np.sqrt(max(np.median(xi2), 0.0)))
-    params = np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2], xi])
-    if not (np.all(np.isfinite(params)) and params[0] > 0 and params[1] > 0):
-        raise CalibrationFailed(f"gasparini: invalid linear intrinsics {params.tolist()}")
+    params, K, decomposed, xi2 = sphere_intrinsics(omega, Nrm, Hs, 3, "gasparini")
     poses, errors = [], []
     ucm = MODELS.get("ucm")
     for v, (G, _) in zip(views, decomposed):

@@ -23,6 +23,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from .refine import skew
+
 
 @lru_cache(maxsize=None)
 def sym_pairs(n: int) -> tuple[tuple[int, int], ...]:
@@ -118,5 +120,49 @@ def factor_sphere_rows(N: np.ndarray, n: int) -> tuple[np.ndarray, float]:
     return np.stack([g0, g1, g2]), xi2
 
 
+def hartley_normaliser(points: np.ndarray) -> np.ndarray:
+    """Similarity ``(d + 1, d + 1)`` of points ``(N, d)``: centroid to the origin, RMS distance sqrt(d)."""
+    d = points.shape[1]
+    c = points.mean(axis=0)
+    rms = np.sqrt(np.mean(np.sum((points - c) ** 2, axis=1)))
+    s = np.sqrt(d) / rms if rms > 0 else 1.0
+    M = np.eye(d + 1)
+    M[:d, :d] *= s
+    M[:d, d] = -s * c
+    return M
+
+
+def homogeneous(x: np.ndarray) -> np.ndarray:
+    """``(N, d)`` points to ``(N, d + 1)`` with a last coordinate 1."""
+    return np.concatenate([x, np.ones((len(x), 1))], axis=1)
+
+
+def lifted_dlt(points: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, float]:
+    """The lifted catadioptric projection ``(6, n_hat)`` from target points ``(N, d)`` and pixels ``q (N, 2)``.
+
+    ``d = 2``: board coordinates, Gasparini et al.'s 6 x 6 ``H_cata``; ``d = 3``:
+    3D points, Puig et al.'s 6 x 10 ``P_cata``. Each image point generates its
+    pair's dual conic ``Omega``, so ``lift([q]x) M p_hat = 0`` (6 equations of
+    rank 3 per point); both point sets are normalised first (Hartley) and the
+    lifting carries it back: ``M = N_hat^-1 M_n T_hat``. Returns ``(M, ratio)``:
+    unit Frobenius norm, sign arbitrary; ``ratio`` is the smallest singular value
+    of the DLT over the second smallest (0 on exact data; near 1 where the
+    solution is not unique).
+    """
+    T, Nq = hartley_normaliser(points), hartley_normaliser(q)
+    x = homogeneous(points) @ T.T
+    qh = homogeneous(q) @ Nq.T
+    L = lift_matrix(skew(qh))  # (N, 6, 6), rank 3 each
+    Xh = lift_points(x)
+    A = np.einsum("nra,nb->nrab", L, Xh).reshape(-1, 6 * Xh.shape[1])
+    # the null vector from the normal matrix: LAPACK's SVD of the tall A is 100x slower where
+    # BLAS threads compete for cores; squaring the condition costs about 1e-6 relative on exact
+    # data, which the refinements remove
+    e, W = np.linalg.eigh(A.T @ A)
+    M = lift_matrix(np.linalg.inv(Nq)) @ W[:, 0].reshape(6, Xh.shape[1]) @ lift_matrix(T)
+    return M / np.linalg.norm(M), float(np.sqrt(max(e[0], 0.0) / e[1]))
+
+
 __all__ = ["sym_pairs", "v_sym", "un_v_sym", "pair_weights", "lift_points", "lift_matrix",
-           "quadratic_form_coeffs", "form_matrix", "factor_sphere_rows"]
+           "quadratic_form_coeffs", "form_matrix", "factor_sphere_rows", "hartley_normaliser", "homogeneous",
+           "lifted_dlt"]

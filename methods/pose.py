@@ -18,21 +18,14 @@ from scipy.optimize import least_squares
 from omnibench.conventions import make_T, rotvec_to_matrix, transform_points
 from omnibench.errors import CalibrationFailed
 
+from .refine import skew
+
 MIN_POINTS_PLANAR = 4
 MIN_POINTS_GENERAL = 6
 # A target is planar when its thinnest extent is below this fraction of its size.
 _PLANAR_RTOL = 1e-9
 # Residual given to points that leave the model's domain during refinement.
 _OUT_OF_DOMAIN_PX = 1e4
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    """Cross-product matrices ``[v]_x`` ``(N, 3, 3)`` of vectors ``(N, 3)``."""
-    S = np.zeros(v.shape[:-1] + (3, 3))
-    S[..., 0, 1], S[..., 0, 2] = -v[..., 2], v[..., 1]
-    S[..., 1, 0], S[..., 1, 2] = v[..., 2], -v[..., 0]
-    S[..., 2, 0], S[..., 2, 1] = -v[..., 1], v[..., 0]
-    return S
 
 
 def _nearest_rotation(M: np.ndarray) -> np.ndarray:
@@ -43,7 +36,7 @@ def _nearest_rotation(M: np.ndarray) -> np.ndarray:
 
 def _translation_given_rotation(R, p, v) -> np.ndarray:
     """Least-squares ``t`` with ``v_i x (R p_i + t) = 0`` for all i."""
-    S = _skew(v)  # (N, 3, 3)
+    S = skew(v)  # (N, 3, 3)
     A = S.reshape(-1, 3)
     b = -np.einsum("nij,nj->ni", S, p @ R.T).reshape(-1)
     return np.linalg.lstsq(A, b, rcond=None)[0]
@@ -95,7 +88,7 @@ def pose_from_bearings(object_points, bearings) -> np.ndarray:
     if scale == 0 or sv[1] <= 1e-9 * sv[0]:
         raise CalibrationFailed("pose: target points are collinear")
     planar = sv[2] <= _PLANAR_RTOL * sv[0]
-    S = _skew(v)  # rows of v x (.) : 3 equations per point, rank 2
+    S = skew(v)  # rows of v x (.) : 3 equations per point, rank 2
 
     if planar:
         ab = (p - c) @ E[:, :2] / scale

@@ -77,11 +77,12 @@ from . import METHODS
 from .ba_init import F_GRID, view_score
 from .base import Calibration
 from .common import split_views, training_rmse
-from .gasparini_2009 import calibration_matrix, image_normaliser
-from .lifted import factor_sphere_rows, lift_matrix, lift_points, pair_weights, un_v_sym
+from .gasparini_2009 import image_normaliser, sphere_intrinsics
+from .lifted import (factor_sphere_rows, hartley_normaliser, homogeneous, lift_matrix, lift_points,
+                     lifted_dlt, pair_weights, un_v_sym)
 from .models import MODELS
 from .pose import pose_from_bearings
-from .refine import refine, skew
+from .refine import refine
 
 _MIN_POINTS_PER_VIEW = 20  # 59 unknowns, 3 equations per point
 # a view's points must not lie on one quadric (one or two planes): smallest over largest
@@ -94,25 +95,9 @@ _TRACELESS = np.array([[1.0, 0.0, -1.0, 0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0, 0.0
                        [0.0, 0.0, 0.0, 0.0, 1.0, 0.0]])
 
 
-def hartley_normaliser(points):
-    """Similarity ``(d + 1, d + 1)`` of points ``(N, d)``: centroid to the origin, RMS distance sqrt(d)."""
-    d = points.shape[1]
-    c = points.mean(axis=0)
-    rms = np.sqrt(np.mean(np.sum((points - c) ** 2, axis=1)))
-    s = np.sqrt(d) / rms if rms > 0 else 1.0
-    M = np.eye(d + 1)
-    M[:d, :d] *= s
-    M[:d, d] = -s * c
-    return M
-
-
-def _homogeneous(x):
-    return np.concatenate([x, np.ones((len(x), 1))], axis=1)
-
-
 def quadric_ratio(points3d) -> float:
     """Smallest over largest singular value of the normalised liftings ``(N, 10)``: 0 on one quadric."""
-    X = _homogeneous(points3d) @ hartley_normaliser(points3d).T
+    X = homogeneous(points3d) @ hartley_normaliser(points3d).T
     s = np.linalg.svd(lift_points(X), compute_uv=False)
     return float(s[-1] / s[0]) if len(s) == 10 else 0.0
 
@@ -120,20 +105,13 @@ def quadric_ratio(points3d) -> float:
 def cata_projection_matrix(points3d, q):
     """``P_cata (6, 10)`` from target points ``(N, 3)`` (metres) and image points ``q (N, 2)``.
 
-    Maps ``P_hat`` of the metric target coordinates to ``v_sym(Omega)`` in the
+    The lifted DLT (:func:`~omnibench.methods.lifted.lifted_dlt`): maps
+    ``P_hat`` of the metric target coordinates to ``v_sym(Omega)`` in the
     coordinates of ``q``; unit Frobenius norm, sign arbitrary. Returns
     ``(P_cata, ratio)``: the smallest singular value of the DLT over the
     second smallest (0 on exact data; near 1 where the solution is not unique).
     """
-    M, Nq = hartley_normaliser(points3d), hartley_normaliser(q)
-    X = _homogeneous(points3d) @ M.T
-    qh = _homogeneous(q) @ Nq.T
-    L = lift_matrix(skew(qh))  # (N, 6, 6), rank 3 each
-    A = np.einsum("nra,nb->nrab", L, lift_points(X)).reshape(-1, 60)
-    # the null vector from the normal matrix (60 x 60): see catadioptric_homography for why
-    e, W = np.linalg.eigh(A.T @ A)
-    P = lift_matrix(np.linalg.inv(Nq)) @ W[:, 0].reshape(6, 10) @ lift_matrix(M)
-    return P / np.linalg.norm(P), float(np.sqrt(max(e[0], 0.0) / e[1]))
+    return lifted_dlt(points3d, q)
 
 
 def iac_from_isotropic_directions(Ps):
@@ -174,17 +152,7 @@ def linear_calibration(views, image_size):
         P, cond = cata_projection_matrix(v.object_points, v.image_points @ Nrm[:2, :2].T + Nrm[:2, 2])
         Ps.append(P)
         conds.append(cond)
-    K_n = calibration_matrix(iac_from_isotropic_directions(Ps))
-    if K_n is None:
-        raise CalibrationFailed("puig: the image of the absolute conic is not definite")
-    K = np.linalg.inv(Nrm) @ K_n
-    K = K / K[2, 2]
-    decomposed = [decompose(P, K_n) for P in Ps]
-    xi2 = np.array([d[1] for d in decomposed])
-    xi = float(np.sqrt(max(np.median(xi2), 0.0)))
-    params = np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2], xi])
-    if not (np.all(np.isfinite(params)) and params[0] > 0 and params[1] > 0):
-        raise CalibrationFailed(f"puig: invalid linear intrinsics {params.tolist()}")
+    params, K, decomposed, xi2 = sphere_intrinsics(iac_from_isotropic_directions(Ps), Nrm, Ps, 4, "puig")
     # step 4: the two proper readings, (K, T) and (K F, -F T), F = diag(-1, 1, 1); one sign of fx for all views
     flip = np.diag([1.0, -1.0, -1.0, 1.0])
     direct = [pose_from_G(G) for G, _ in decomposed]

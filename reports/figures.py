@@ -201,32 +201,54 @@ def _pick_obs(g):
     return "images" if "images" in labels else labels[0]
 
 
-def ray_angle_maps(df, out_dir: Path, colors) -> list[tuple[Path, str]]:
-    if "ray_angle_map" not in df.columns:
-        return []
-    plt = _plt()
+def _pixel_map_rows(df, column: str):
+    """``(rig, obs, rows, maps)`` per rig: its successful main-split rows holding a per-pixel map in
+    ``column`` (JSON ``u``, ``v`` and values), of one observation mode (images where there are any)."""
+    if column not in df.columns:
+        return
     d = main_rows(df)
-    d = d[(d["status"] == "ok") & d["ray_angle_map"].notna()]
-    out = []
+    d = d[(d["status"] == "ok") & d[column].notna()]
     for rig, g in d.groupby("rig", sort=False):
         obs = _pick_obs(g)
         g = g[g.apply(obs_label, axis=1) == obs]
-        if g.empty:
-            continue
-        n = len(g)
-        fig, axes = plt.subplots(1, n, figsize=(4.2 * n, 3.6), squeeze=False)
-        maps = [json.loads(s) for s in g["ray_angle_map"]]
+        if not g.empty:
+            yield rig, obs, g, [json.loads(s) for s in g[column]]
+
+
+def _pixel_map_figure(g, maps, key: str, title_of, norm, cmap: str, ncol_max: int, panel: tuple, label: str,
+                      clip_low: bool = False):
+    """Image-shaped scatter panels, one per method, on one colour scale; the figure."""
+    plt = _plt()
+    n = len(g)
+    ncol = min(n, ncol_max)
+    nrow = -(-n // ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(panel[0] * ncol, panel[1] * nrow), squeeze=False)
+    sc = None
+    for ax, (_, r), m in zip(axes.flat, g.iterrows(), maps):
+        vals = np.array(m[key], dtype=float)
+        sc = ax.scatter(m["u"], m["v"], c=np.clip(vals, norm.vmin, None) if clip_low else vals, s=4, marker="s",
+                        cmap=cmap, norm=norm)
+        ax.set_title(title_of(r), fontsize=8)
+        ax.set_aspect("equal")
+        ax.invert_yaxis()
+        ax.set_xlabel("u [px]")
+        ax.set_ylabel("v [px]")
+    for ax in list(axes.flat)[n:]:
+        ax.set_visible(False)
+    if sc is not None:
+        fig.colorbar(sc, ax=axes.ravel().tolist(), label=label)
+    return fig
+
+
+def ray_angle_maps(df, out_dir: Path, colors) -> list[tuple[Path, str]]:
+    from matplotlib.colors import Normalize
+
+    out = []
+    for rig, obs, g, maps in _pixel_map_rows(df, "ray_angle_map"):
         allv = np.concatenate([np.array(m["deg"], dtype=float) for m in maps])
         vmax = float(np.nanmax(allv)) if np.isfinite(allv).any() else 1.0
-        for ax, (_, r), m in zip(axes[0], g.iterrows(), maps):
-            sc = ax.scatter(m["u"], m["v"], c=np.array(m["deg"], dtype=float), s=4, marker="s", cmap="viridis",
-                            vmin=0, vmax=vmax)
-            ax.set_title(f"{r['method']}\nmean {r['ray_angle_error_deg']:.3g} deg", fontsize=8)
-            ax.set_aspect("equal")
-            ax.invert_yaxis()
-            ax.set_xlabel("u [px]")
-            ax.set_ylabel("v [px]")
-        fig.colorbar(sc, ax=axes[0].tolist(), label="ray-angle error [deg]")
+        fig = _pixel_map_figure(g, maps, "deg", lambda r: f"{r['method']}\nmean {r['ray_angle_error_deg']:.3g} deg",
+                                Normalize(vmin=0, vmax=vmax), "viridis", len(g), (4.2, 3.6), "ray-angle error [deg]")
         fig.suptitle(f"ray-angle error over the image: {rig} ({obs})", fontsize=10)
         out.append((_save(fig, out_dir, _slug(f"rayangle_{rig}")), f"Ray-angle error per pixel on {rig} ({obs}): "
                     "the angle between each pixel's calibrated and true ray, after the best aligning rotation."))
@@ -235,44 +257,18 @@ def ray_angle_maps(df, out_dir: Path, colors) -> list[tuple[Path, str]]:
 
 def projection_diff_maps(df, out_dir: Path, colors) -> list[tuple[Path, str]]:
     """mrcal-style heat maps: per pixel, how far two calibrations from disjoint halves of the views disagree."""
-    if "projection_diff_map" not in df.columns:
-        return []
-    plt = _plt()
-    d = main_rows(df)
-    d = d[(d["status"] == "ok") & d["projection_diff_map"].notna()]
+    from matplotlib.colors import LogNorm
+
     out = []
-    for rig, g in d.groupby("rig", sort=False):
-        obs = _pick_obs(g)
-        g = g[g.apply(obs_label, axis=1) == obs]
-        if g.empty:
-            continue
-        n = len(g)
-        ncol = min(n, 6)
-        nrow = -(-n // ncol)
-        fig, axes = plt.subplots(nrow, ncol, figsize=(3.6 * ncol, 3.2 * nrow), squeeze=False)
-        maps = [json.loads(s) for s in g["projection_diff_map"]]
+    for rig, obs, g, maps in _pixel_map_rows(df, "projection_diff_map"):
         allv = np.concatenate([np.array(m["px"], dtype=float) for m in maps])
         fin = allv[np.isfinite(allv) & (allv > 0)]
         # a log scale: good and bad calibrations differ by orders of magnitude; the 1st-99th
         # percentiles, so that a few wild pixels do not wash the rest out
-        from matplotlib.colors import LogNorm
-
         lo, hi = (np.percentile(fin, [1, 99]) if fin.size else (1e-3, 1.0))
         norm = LogNorm(vmin=max(float(lo), 1e-4), vmax=max(float(hi), 2 * max(float(lo), 1e-4)))
-        sc = None
-        for ax, (_, r), m in zip(axes.flat, g.iterrows(), maps):
-            px = np.array(m["px"], dtype=float)
-            sc = ax.scatter(m["u"], m["v"], c=np.clip(px, norm.vmin, None), s=4, marker="s", cmap="magma",
-                            norm=norm)
-            ax.set_title(f"{r['method']}\nmean {r['projection_diff_px']:.3g} px", fontsize=8)
-            ax.set_aspect("equal")
-            ax.invert_yaxis()
-            ax.set_xlabel("u [px]")
-            ax.set_ylabel("v [px]")
-        for ax in list(axes.flat)[n:]:
-            ax.set_visible(False)
-        if sc is not None:
-            fig.colorbar(sc, ax=axes.ravel().tolist(), label="projection difference [px] (log scale)")
+        fig = _pixel_map_figure(g, maps, "px", lambda r: f"{r['method']}\nmean {r['projection_diff_px']:.3g} px",
+                                norm, "magma", 6, (3.6, 3.2), "projection difference [px] (log scale)", clip_low=True)
         fig.suptitle(f"projection difference of two half-calibrations: {rig} ({obs})", fontsize=10)
         out.append((_save(fig, out_dir, _slug(f"projdiff_{rig}")), f"Projection difference on {rig} ({obs}), "
                     "mrcal-style: each pixel unprojected by the calibration from the even training views, "
