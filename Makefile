@@ -3,9 +3,10 @@
 #   make test    set up, then run the test suite
 VENV ?= .venv
 OMNIBENCH := $(VENV)/bin/omnibench
-PYTEST_ARGS ?= -q
+# two test processes on a 2-core machine (pytest-xdist), a test file per process
+PYTEST_ARGS ?= -q -n auto --dist loadfile
 
-.PHONY: setup bench test baseline real real-datasets clean
+.PHONY: setup bench test baseline lock real real-datasets clean
 
 setup:
 	@bash scripts/bootstrap.sh
@@ -13,8 +14,13 @@ setup:
 bench: setup
 	$(OMNIBENCH) run bench/suites/quick.toml --out reports/quick
 
+# A fresh machine is the reference: the tests and the check use an empty cache of their own
+# (never ~/.cache/omnibench), removed afterwards.
 test: setup
-	$(VENV)/bin/python -m pytest $(PYTEST_ARGS)
+	@set -e; cache=$$(mktemp -d "$${TMPDIR:-/tmp}/omnibench-test-cache.XXXXXX"); trap 'rm -rf "$$cache"' EXIT; \
+	export OMNIBENCH_CACHE="$$cache" OMNIBENCH_TEST_CACHE="$$cache"; \
+	echo "make test: empty cache $$cache"; \
+	$(VENV)/bin/python -m pytest $(PYTEST_ARGS); \
 	$(OMNIBENCH) check bench/suites/quick.toml --baseline results/baselines/quick.parquet --run-dir reports/check-quick --quiet
 
 # the real image sets of ../shared/real (datasets/ is committed; this regenerates it)
@@ -24,9 +30,20 @@ real-datasets: setup
 real: setup
 	$(OMNIBENCH) run bench/suites/real.toml --out reports/real
 
-# re-record the quick suite's regression baseline (commit the file, and say why in the commit)
+# re-record the quick suite's regression baseline from an empty cache (commit the file, and say why
+# in the commit)
 baseline: setup
-	$(OMNIBENCH) baseline bench/suites/quick.toml --out results/baselines/quick.parquet --run-dir reports/quick --quiet
+	@set -e; cache=$$(mktemp -d "$${TMPDIR:-/tmp}/omnibench-baseline-cache.XXXXXX"); trap 'rm -rf "$$cache"' EXIT; \
+	$(OMNIBENCH) baseline bench/suites/quick.toml --out results/baselines/quick.parquet --run-dir reports/baseline-quick \
+	  --cache "$$cache" --quiet
+
+# refresh constraints.txt: a fresh venv with the newest versions pyproject.toml allows, frozen
+lock:
+	@set -e; tmp=$$(mktemp -d); trap 'rm -rf "$$tmp"' EXIT; \
+	VENV="$$tmp/venv" OMNIBENCH_UNPINNED=1 bash scripts/bootstrap.sh; \
+	{ sed -n '/^#/p' constraints.txt; "$$tmp/venv/bin/python" -m pip freeze --exclude-editable \
+	  | grep -v -i '^omnibench'; } > constraints.txt.new; mv constraints.txt.new constraints.txt; \
+	echo "constraints.txt refreshed: review the diff, run make test, re-record the baselines (make baseline)"
 
 clean:
 	rm -rf reports/quick .pytest_cache

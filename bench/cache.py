@@ -4,10 +4,12 @@ Every entry is keyed by the SHA-256 of everything that determines it
 (:func:`key`): a render by the rig spec, target, poses' settings, view
 count, seed, spp and the renderer's versions; observations by their dataset's
 key, the mode, noise and seed; a calibration by its observations' key, the
-split, the method's name and version and the numeric libraries' versions. A
-second run of the same suite therefore renders nothing and recalibrates
-nothing. Entries are written atomically (write then rename), so a killed run
-leaves no half entry.
+split, the method's name, configuration and code, and the numeric libraries'
+versions. Every key holds the fingerprint of the code that computes the entry
+(:mod:`omnibench.fingerprint`): an edited module is a miss without anyone
+bumping a version (the version numbers stay as a manual override). A second
+run of the same suite renders nothing and recalibrates nothing. Entries are
+written atomically (write then rename), so a killed run leaves no half entry.
 
 Location: ``--cache DIR``, else ``$OMNIBENCH_CACHE``, else
 ``~/.cache/omnibench``.
@@ -48,10 +50,11 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
 
 
 class Cache:
-    """``None`` root = disabled (every lookup misses, nothing is stored)."""
+    """``None`` root = disabled (every lookup misses, nothing is stored); ``off``: kinds never read nor written."""
 
-    def __init__(self, root: Path | None):
+    def __init__(self, root: Path | None, off: tuple[str, ...] = ()):
         self.root = Path(root) if root is not None else None
+        self.off = set(off)
         self.hits = {"datasets": 0, "observations": 0, "calibrations": 0}
         self.misses = {"datasets": 0, "observations": 0, "calibrations": 0}
 
@@ -66,7 +69,7 @@ class Cache:
         return self.root / kind / k[:2] / f"{k}.{ext}" if self.root else None
 
     def get_pickle(self, kind: str, k: str):
-        p = self._path(kind, k, "pkl")
+        p = None if kind in self.off else self._path(kind, k, "pkl")
         if p is None or not p.is_file():
             self.misses[kind] += 1
             return None
@@ -80,6 +83,6 @@ class Cache:
         return value
 
     def put_pickle(self, kind: str, k: str, value) -> None:
-        p = self._path(kind, k, "pkl")
+        p = None if kind in self.off else self._path(kind, k, "pkl")
         if p is not None:
             atomic_write_bytes(p, pickle.dumps(value))

@@ -46,52 +46,71 @@ def _cmd_run(args) -> int:
 
 
 def _run_for_check(args):
+    """Run the (restricted) suite for ``baseline`` or ``check``; without --run-dir in a folder removed after."""
+    import shutil
     import tempfile
 
     from omnibench.bench.runner import run_suite
-    from omnibench.bench.suite import load_suite
+    from omnibench.bench.suite import load_suite, restrict
 
-    suite = load_suite(args.suite)
+    suite = restrict(load_suite(args.suite), args.rigs, args.methods)
     run_dir = args.run_dir or tempfile.mkdtemp(prefix=f"omnibench-{suite.name}-")
-    df = run_suite(suite, run_dir, quiet=args.quiet, jobs=args.jobs, executor=args.executor,
-                   scheduler=args.scheduler, cache_dir=args.cache, use_cache=not args.no_cache)
-    return suite, df, run_dir
+    try:
+        df = run_suite(suite, run_dir, quiet=args.quiet, jobs=args.jobs, executor=args.executor,
+                       scheduler=args.scheduler, cache_dir=args.cache, use_cache=not args.no_cache,
+                       cache_calibrations=args.cache_calibrations)
+    finally:
+        if not args.run_dir:
+            shutil.rmtree(run_dir, ignore_errors=True)
+    return suite, df, (run_dir if args.run_dir else "a temporary folder, removed; --run-dir keeps it")
 
 
 def _cmd_baseline(args) -> int:
+    import io
+
     from omnibench.bench.baseline import baseline_table
     from omnibench.bench.cache import atomic_write_bytes
 
     suite, df, run_dir = _run_for_check(args)
-    table = baseline_table(df, suite)
-    import io
-
+    table = baseline_table(df)
     buf = io.BytesIO()
     table.to_parquet(buf, index=False)
     out = Path(args.out)
     atomic_write_bytes(out, buf.getvalue())
-    print(f"baseline of suite {suite.name}: {len(table)} rows -> {out} (run in {run_dir})")
+    counts = ", ".join(f"{k} {v}" for k, v in table["status"].value_counts().items())
+    print(f"baseline of suite {suite.name}: {len(table)} runs ({counts}) -> {out} (run in {run_dir})")
     return 0
 
 
 def _cmd_check(args) -> int:
     import pandas as pd
 
-    from omnibench.bench.baseline import compare, format_changes, tolerances
+    from omnibench.bench.baseline import compare, format_changes, tolerances, version_changes
 
     base_path = Path(args.baseline)
     if not base_path.is_file():
         raise ConfigError(f"{base_path}: no such baseline (record one with `omnibench baseline`)")
     base = pd.read_parquet(base_path)
     suite, df, run_dir = _run_for_check(args)
-    table, worse = compare(df, base, tolerances(suite))
+    base = base[base["rig"].isin([r.name for r in suite.rigs]) & base["method"].isin(suite.methods)]
+    changed = version_changes(df, base)
+    if changed:
+        print("note: library versions differ from the baseline's (numbers may move for that reason alone): "
+              + "; ".join(changed))
+    table, fails = compare(df, base, tolerances(suite))
     print(format_changes(table, all_rows=args.all))
-    n = table["verdict"].value_counts().to_dict()
-    print(f"check of suite {suite.name} against {base_path}: " + ", ".join(f"{k} {v}" for k, v in sorted(n.items()))
-          + f" (run in {run_dir})")
-    if worse:
-        print("omnibench check: FAILED: some metrics got worse than the baseline allows", file=sys.stderr)
+    n = table["verdict"].value_counts().to_dict() if len(table) else {}
+    print(f"check of suite {suite.name} against {base_path}: {len(base)} runs; "
+          + ", ".join(f"{k} {v}" for k, v in sorted(n.items())) + f" (run in {run_dir})")
+    better = bool(n.get("better"))
+    if fails or (args.strict and (better or n.get("new"))):
+        why = "some runs got worse, fail differently or are missing" if fails else \
+            "--strict: some runs changed (better or new)"
+        print(f"omnibench check: FAILED: {why}", file=sys.stderr)
         return 1
+    if better:
+        print("omnibench check: passed; some runs got better: re-record the baseline "
+              f"(omnibench baseline {args.suite} --out {args.baseline}) to keep the gain")
     return 0
 
 
@@ -149,6 +168,15 @@ def _add_run_options(r) -> None:
                    help="keep the finished tasks of an interrupted run in --out and run only the rest")
 
 
+def _add_check_options(r) -> None:
+    r.add_argument("--run-dir", help="where the run's outputs go (default: a temporary folder)")
+    r.add_argument("--rigs", nargs="+", help="only these rigs of the suite")
+    r.add_argument("--methods", nargs="+", help="only these methods of the suite")
+    r.add_argument("--cache-calibrations", action="store_true",
+                   help="take calibrations from the cache too (default: run them: the code under test must run)")
+    _add_run_options(r)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="omnibench",
@@ -177,23 +205,27 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=_cmd_run)
 
     r = sub.add_parser("baseline", help="run a suite and record its results as a regression baseline",
-                       description="Run SUITE (cached) and write the per-run metrics the check compares "
-                       "to --out (Parquet), e.g. results/baselines/quick.parquet.")
+                       description="Run SUITE (every calibration run anew; renders and observations may "
+                       "come from the cache) and write each run's status and checked metrics, with the "
+                       "library versions, to --out (Parquet), e.g. results/baselines/quick.parquet.")
     r.add_argument("suite", help="suite file")
     r.add_argument("--out", required=True, help="baseline file to write (.parquet)")
-    r.add_argument("--run-dir", help="where the run's outputs go (default: a temporary folder)")
-    _add_run_options(r)
+    _add_check_options(r)
     r.set_defaults(func=_cmd_baseline)
 
-    r = sub.add_parser("check", help="re-run a suite and fail when a metric got worse than its baseline",
-                       description="Re-run SUITE (cached) and compare, per rig x method x observation mode, "
-                       "the metrics of the suite's [check] table (default: held-out RMSE and failure rate) "
-                       "with the baseline; exit 1 and print what changed when any got worse.")
+    r = sub.add_parser("check", help="re-run a suite and fail when a run got worse than its baseline",
+                       description="Re-run SUITE (every calibration run anew) and compare each run with "
+                       "the baseline: status and failure reason, training and held-out RMSE, ray-angle, "
+                       "f, xi, alpha and centre errors, views used, with per-observation-mode tolerances "
+                       "(bench/baseline.py; a suite's [check] table overrides them). Exit 1 and print "
+                       "what changed, worse and better apart, when any run got worse, fails "
+                       "differently or is missing.")
     r.add_argument("suite", help="suite file")
     r.add_argument("--baseline", required=True, help="baseline file (from `omnibench baseline`)")
-    r.add_argument("--run-dir", help="where the run's outputs go (default: a temporary folder)")
     r.add_argument("--all", action="store_true", help="print every compared metric, not only the changes")
-    _add_run_options(r)
+    r.add_argument("--strict", action="store_true", help="also fail when a run got better or is new "
+                   "(to prove that a refactoring changed no number)")
+    _add_check_options(r)
     r.set_defaults(func=_cmd_check)
 
     r = sub.add_parser("perf", help="measure render and calibration times, and their growth with views",

@@ -28,14 +28,15 @@ class LocalExecutor:
     def __init__(self, jobs: int | None = None):
         self.jobs = max(1, jobs or os.cpu_count() or 1)
 
-    def map(self, fn: Callable, args: list[Any], timeout_s: float) -> Iterator[tuple[int, Outcome]]:
-        """Yield ``(index, outcome)`` as the calls finish (any order)."""
+    def map(self, fn: Callable, args: list[Any], cpu_s: float, wall_s: float | None = None
+            ) -> Iterator[tuple[int, Outcome]]:
+        """Yield ``(index, outcome)`` as the calls finish (any order); limits as in :class:`Running`."""
         pending = list(enumerate(args))[::-1]
         running: dict[int, Running] = {}
         while pending or running:
             while pending and len(running) < self.jobs:
                 i, arg = pending.pop()
-                running[i] = Running(fn, arg, timeout_s)
+                running[i] = Running(fn, arg, cpu_s, wall_s)
             for i, run in list(running.items()):
                 out = run.poll()
                 if out is not None:
@@ -60,10 +61,11 @@ class DaskExecutor:
         except OSError as e:
             raise ConfigError(f"cannot reach the Dask scheduler at {scheduler}: {e}") from None
 
-    def map(self, fn: Callable, args: list[Any], timeout_s: float) -> Iterator[tuple[int, Outcome]]:
+    def map(self, fn: Callable, args: list[Any], cpu_s: float, wall_s: float | None = None
+            ) -> Iterator[tuple[int, Outcome]]:
         from distributed import as_completed
 
-        futures = {self.client.submit(call_isolated, fn, a, timeout_s, pure=False): i for i, a in enumerate(args)}
+        futures = {self.client.submit(call_isolated, fn, a, cpu_s, wall_s, pure=False): i for i, a in enumerate(args)}
         for fut in as_completed(futures):
             i = futures[fut]
             try:

@@ -27,33 +27,31 @@ import shutil
 import subprocess
 import sys
 import time
-import traceback
 from pathlib import Path
 
 import numpy as np
 
 from omnibench import __version__
 from omnibench.dataset import load_dataset
-from omnibench.errors import CalibrationFailed
 from omnibench.observe import observe
-from omnibench.reports.metrics import (
-    observation_rmse_px,
-    parameter_errors,
-    projection_diff,
-    percentile,
-    ray_angle_errors,
-    reprojection_errors,
-    rmse_px,
-)
+from omnibench.reports.metrics import observation_rmse_px
+
+from omnibench.fingerprint import code_fingerprint
 
 from .cache import Cache, atomic_write_bytes, default_cache_dir, key
+from .evaluate import run_task, split_views
 from .executors import make_executor
 
 #: bump when the meaning of a results row or of a rendered dataset changes
 RUNNER_VERSION = "3"
 RENDER_VERSION = "4"  # 3: the rim ring (dataset.json rim_ring); 4: its image ring.png beside images/
 OBSERVE_VERSION = "4"  # 3: Observations.rim_ring; 4: the planar_target / 3d_target priors
-TIMING_COLUMNS = ("time_s", "from_cache")
+TIMING_COLUMNS = ("time_s", "cpu_s", "from_cache")
+# The code behind each cached kind (omnibench.fingerprint): editing any module of these import
+# closures is a cache miss; the version numbers above are only a manual override.
+DATASET_CODE = ("omnibench.renderers.render",)  # plus the rig's and the target's classes
+OBSERVE_CODE = ("omnibench.observe", "omnibench.reports.metrics")
+CALIBRATION_CODE = ("omnibench.bench.evaluate", "omnibench.reports.metrics", "omnibench.methods.pose")
 
 
 def derived_seed(*parts) -> int:
@@ -97,128 +95,6 @@ def git_commit() -> str:
         return "unknown"
 
 
-def split_views(n: int, heldout_fraction: float, seed: int) -> tuple[list[int], list[int]]:
-    """Training and held-out view indices (a seeded permutation)."""
-    perm = np.random.default_rng(seed).permutation(n)
-    k = int(round(heldout_fraction * n))
-    return sorted(perm[k:].tolist()), sorted(perm[:k].tolist())
-
-
-def evaluate(method, train_obs, heldout_obs, equivalent: dict, rays: dict | None = None,
-             maps: bool = False, diff: bool = False) -> dict:
-    """Calibrate on ``train_obs``; metrics of the training and held-out views.
-
-    ``rays``: the rig's true bearings on a pixel grid (``renderers/truth.py``)
-    for the ray-angle metrics; None for real images. ``maps`` adds the
-    per-pixel ray-angle map and the held-out residual vectors (for the
-    report's figures). ``diff`` adds the projection difference of two
-    calibrations from disjoint halves of the training views.
-
-    ``status`` is ``ok``, ``failed`` (the method raised CalibrationFailed: a
-    result, with its reason) or ``error`` (anything else: a bug, with the
-    exception).
-    """
-    row = {"status": "ok", "reason": "", "views_train": len(train_obs.views), "views_heldout": len(heldout_obs.views)}
-    if len(train_obs.views) < method.min_views:
-        return {**row, "status": "failed", "reason": f"{len(train_obs.views)} training views, method needs {method.min_views}"}
-    t0 = time.perf_counter()
-    try:
-        cal = method.calibrate(train_obs)
-    except CalibrationFailed as e:
-        return {**row, "status": "failed", "reason": e.reason, "time_s": time.perf_counter() - t0}
-    except Exception as e:  # noqa: BLE001  (recorded, the suite goes on)
-        return {**row, "status": "error", "reason": f"{type(e).__name__}: {e}", "time_s": time.perf_counter() - t0,
-                "traceback": traceback.format_exc(limit=5)}
-    row["time_s"] = time.perf_counter() - t0
-    row["views_used"] = len(cal.views_used)
-    used = [v for v in train_obs.views if v.view in cal.T_cam_target]
-    e_train, _ = reprojection_errors(cal, used, cal.T_cam_target)
-    row["rmse_train_px"] = rmse_px(e_train)
-    poses, pose_failures = {}, []
-    for v in heldout_obs.views:
-        try:
-            poses[v.view] = cal.solve_pose(v)
-        except CalibrationFailed as e:
-            pose_failures.append(f"view {v.view}: {e.reason}")
-    posed = [v for v in heldout_obs.views if v.view in poses]
-    e_held, n_invalid = reprojection_errors(cal, posed, poses)
-    row["rmse_heldout_px"] = rmse_px(e_held)
-    row["heldout_median_px"] = percentile(e_held, 50)
-    row["heldout_p95_px"] = percentile(e_held, 95)
-    per_view, k = [], 0
-    for v in posed:
-        per_view.append(rmse_px(e_held[k:k + len(v)]))
-        k += len(v)
-    row["heldout_view_rmse_px"] = json.dumps(per_view)
-    if maps:
-        res = []
-        for v in posed:
-            q_hat, valid = cal.project_view(poses[v.view], v.object_points)
-            d = np.where(valid[:, None], q_hat - v.image_points, np.nan)
-            res += [[round(float(a), 2), round(float(b), 2), round(float(c), 5), round(float(e), 5)]
-                    for (a, b), (c, e) in zip(v.image_points, d)]
-        row["heldout_residuals"] = json.dumps(res)
-    if rays is not None:
-        ra = ray_angle_errors(cal, rays["q"], rays["v"], per_pixel=maps)
-        if maps:
-            ang = ra.pop("angles_deg")
-            row["ray_angle_map"] = json.dumps({"u": rays["q"][:, 0].tolist(), "v": rays["q"][:, 1].tolist(),
-                                               "deg": [None if not np.isfinite(a) else round(float(a), 5) for a in ang]})
-        row.update(ra)
-    n_held = sum(len(v) for v in heldout_obs.views)
-    row["heldout_invalid_frac"] = (n_invalid + sum(len(v) for v in heldout_obs.views if v.view not in poses)) / max(n_held, 1)
-    if pose_failures:
-        row["reason"] = "; ".join(pose_failures)
-    row.update(parameter_errors(cal.model, cal.params, equivalent))
-    row["params"] = json.dumps(cal.params)
-    if len(cal.params) <= 16:  # one column per parameter; generic models (splined) only in "params"
-        for k, val in cal.params.items():
-            row[f"p_{k}"] = val
-    row["info"] = json.dumps(cal.info, default=str)
-    if diff:
-        row.update(_halves_diff(method, train_obs, rays, maps))
-    return row
-
-
-def _halves_diff(method, train_obs, rays, maps: bool = False) -> dict:
-    """Projection difference between calibrations on the even and the odd training views.
-
-    ``maps`` adds the per-pixel difference (``projection_diff_map``: ``u``,
-    ``v``, ``px``) for the report's heat maps.
-    """
-    ids = train_obs.view_ids
-    halves = [train_obs.subset(ids[0::2]), train_obs.subset(ids[1::2])]
-    if min(len(h.views) for h in halves) < method.min_views:
-        return {"projection_diff_px": float("nan"), "diff_note": "too few views for two halves"}
-    try:
-        cal_a, cal_b = (method.calibrate(h) for h in halves)
-    except CalibrationFailed as e:
-        return {"projection_diff_px": float("nan"), "diff_note": f"a half failed: {e.reason}"}
-    if rays is not None:
-        q = rays["q"]
-    else:
-        w, h = train_obs.image_size
-        q = np.stack(np.meshgrid(np.arange(8, w, 16.0), np.arange(8, h, 16.0)), -1).reshape(-1, 2)
-    d = projection_diff(cal_a, cal_b, q)
-    px = d.pop("diff_px")
-    if maps:
-        d["projection_diff_map"] = json.dumps({"u": q[:, 0].tolist(), "v": q[:, 1].tolist(),
-                                               "px": [None if not np.isfinite(x) else round(float(x), 5) for x in px]})
-    return d
-
-
-def run_task(payload: dict) -> dict:
-    """One calibration task (module-level so that executors can ship it)."""
-    from omnibench.methods import METHODS
-    from omnibench.methods.base import build_method
-
-    cls = METHODS.get(payload["method"])
-    kwargs = payload.get("method_kwargs", {})
-    method = build_method(cls, {"kind": payload["method"], **kwargs})
-    return evaluate(method, payload["train"], payload["heldout"], payload["equivalent"], payload.get("rays"),
-                    payload.get("maps", False), payload.get("diff", False))
-
-
 class _Log:
     def __init__(self, path: Path, quiet: bool):
         self.f = open(path, "a", buffering=1)
@@ -244,8 +120,19 @@ def _dataset_key(entry, target, s, pose, seed, images) -> str:
         mitsuba_version = md.version("mitsuba")
     except md.PackageNotFoundError:
         mitsuba_version = "absent"
-    return key("dataset", RENDER_VERSION, __version__, mitsuba_version, entry.rig.to_dict(), target.spec,
+    code = code_fingerprint(entry.rig, target, modules=DATASET_CODE)
+    return key("dataset", RENDER_VERSION, code, __version__, mitsuba_version, entry.rig.to_dict(), target.spec,
                pose, s["views"], s["spp"], seed, images, s["render"])
+
+
+def method_code(cls, instance) -> str:
+    """The code identity of a method: its classes' import closure, the evaluation's, and what it runs.
+
+    A method that runs code the import closure cannot see (``external``: a
+    command) says what that is with ``code_identity()``.
+    """
+    extra = instance.code_identity() if hasattr(instance, "code_identity") else ""
+    return key(code_fingerprint(cls, type(instance), modules=CALIBRATION_CODE), extra)
 
 
 def prepare_datasets(suite, out_dir: Path, cache: Cache, log) -> list[dict]:
@@ -296,6 +183,8 @@ def plan_tasks(suite, datasets: list[dict], cache: Cache, log) -> list[dict]:
     lib_versions = {k: env[k] for k in ("omnibench_version", "numpy_version", "scipy_version", "opencv_version")}
     tasks = []
     unavailable: dict[str, str | None] = {}
+    observe_code = code_fingerprint(modules=OBSERVE_CODE)
+    codes: dict[str, str] = {}
     for d in datasets:
         entry, rep, ds = d["entry"], d["rep"], d["dataset"]
         rays = _true_rays(entry, ds)
@@ -303,13 +192,13 @@ def plan_tasks(suite, datasets: list[dict], cache: Cache, log) -> list[dict]:
         diff_here = s["projection_diff"] and (not s["projection_diff_rigs"] or entry.name in s["projection_diff_rigs"])
         for oi, o in enumerate(entry.observations or suite.observations):
             obs_seed = derived_seed(s["seed"], entry.name, rep, "noise", oi)
-            ok_ = key("obs", OBSERVE_VERSION, d["key"], o, obs_seed)
-            cached = cache.get_pickle("observations", ok_)
+            obs_key = key("obs", OBSERVE_VERSION, observe_code, d["key"], o, obs_seed)
+            cached = cache.get_pickle("observations", obs_key)
             if cached is None:
                 t0 = time.perf_counter()
                 obs = observe(ds, o["mode"], o["sigma_px"], seed=obs_seed)
                 cached = (obs, observation_rmse_px(obs, ds))
-                cache.put_pickle("observations", ok_, cached)
+                cache.put_pickle("observations", obs_key, cached)
                 if o["mode"] == "images":
                     log(f"[{entry.name} rep {rep}] detected corners in {len(obs.views)}/{len(ds.views)} views "
                         f"in {time.perf_counter() - t0:.1f} s")
@@ -340,17 +229,19 @@ def plan_tasks(suite, datasets: list[dict], cache: Cache, log) -> list[dict]:
                 if mspec["kind"] not in unavailable:  # e.g. mrcal not installed: asked once per method
                     unavailable[mspec["kind"]] = cls.unavailable() if hasattr(cls, "unavailable") else None
                 absent = unavailable[mspec["kind"]]
-                for split, k, j, tr, he in _splits(suite, name, inst, entry, rep, len(ds.views), train, held):
+                if name not in codes:
+                    codes[name] = method_code(cls, inst)
+                for split, k, j, train_ids, held_ids in _splits(suite, name, inst, entry, rep, len(ds.views), train, held):
                     tasks.append({
                         "task_id": key("task", suite.name, entry.name, rep, oi, name, split, k, j),
                         "ident": {**ident, "split": split, "cv_train_views": k, "cv_subset": j,
-                                  "train_view_ids": json.dumps([int(i) for i in tr])},
-                        "calib_key": key("calib", RUNNER_VERSION, ok_, tr, he, name, mspec, getattr(cls, "version", "1"),
-                                         lib_versions, diff_here and split == "main"),
+                                  "train_view_ids": json.dumps([int(i) for i in train_ids])},
+                        "calib_key": key("calib", RUNNER_VERSION, obs_key, train_ids, held_ids, name, mspec, getattr(cls, "version", "1"),
+                                         codes[name], lib_versions, diff_here and split == "main"),
                         "skip": (f"needs {', '.join(missing)}, which this rig or target cannot supply" if missing
                                  else unusable or absent or None),
                         "payload": {"method": mspec["kind"], "method_kwargs": mspec["kwargs"],
-                                    "train": obs.subset(tr), "heldout": obs.subset(he),
+                                    "train": obs.subset(train_ids), "heldout": obs.subset(held_ids),
                                     "equivalent": ds.equivalent, "rays": rays, "maps": split == "main",
                                     "diff": split == "main" and diff_here},
                         "label": f"[{entry.name} rep {rep}] {o['mode']} sigma={o['sigma_px']} {name}"
@@ -400,15 +291,21 @@ def _true_rays(entry, ds) -> dict | None:
 
 def _row_from_outcome(outcome) -> dict:
     if outcome.status == "ok":
-        return outcome.value
+        return {**outcome.value, "cpu_s": outcome.cpu_seconds}
     status = "timeout" if outcome.status == "timeout" else "failed"
     reason = outcome.reason if outcome.status != "error" else f"error outside the method: {outcome.reason}"
-    return {"status": status, "reason": reason, "time_s": outcome.seconds}
+    return {"status": status, "reason": reason, "time_s": outcome.seconds, "cpu_s": outcome.cpu_seconds}
 
 
 def run_suite(suite, out_dir, *, quiet: bool = False, jobs: int | None = None, executor: str = "local",
-              scheduler: str | None = None, cache_dir=None, use_cache: bool = True, resume: bool = False):
-    """Run every task of ``suite``; returns the results table (pandas)."""
+              scheduler: str | None = None, cache_dir=None, use_cache: bool = True, resume: bool = False,
+              cache_calibrations: bool = True):
+    """Run every task of ``suite``; returns the results table (pandas).
+
+    ``use_cache`` False: neither read nor write the cache; ``cache_calibrations``
+    False: renders and observations come from the cache, calibrations are all
+    run (``omnibench check`` and ``baseline``: the code under test must run).
+    """
     import pandas as pd
     from tqdm import tqdm
 
@@ -418,7 +315,8 @@ def run_suite(suite, out_dir, *, quiet: bool = False, jobs: int | None = None, e
     if tasks_dir.exists() and not resume:
         shutil.rmtree(tasks_dir)
     tasks_dir.mkdir(exist_ok=True)
-    cache = Cache((Path(cache_dir) if cache_dir else default_cache_dir()) if use_cache else None)
+    cache = Cache((Path(cache_dir) if cache_dir else default_cache_dir()) if use_cache else None,
+                  off=() if cache_calibrations else ("calibrations",))
     log = _Log(out_dir / "run.log", quiet)
     t_start = time.perf_counter()
     log(f"suite {suite.name} ({suite.path}), sha256 {suite.sha256[:12]}, cache {cache.root or 'off'}")
@@ -455,7 +353,8 @@ def run_suite(suite, out_dir, *, quiet: bool = False, jobs: int | None = None, e
         log.bar = bar
         try:
             t_cal = time.perf_counter()
-            for i, outcome in ex.map(run_task, [t["payload"] for t in todo], suite.spec["timeout_s"]):
+            for i, outcome in ex.map(run_task, [t["payload"] for t in todo], suite.spec["timeout_s"],
+                                     suite.spec["wall_timeout_s"] or None):
                 t = todo[i]
                 result = {**_row_from_outcome(outcome), "from_cache": False}
                 if result["status"] in ("ok", "failed") and outcome.status == "ok":

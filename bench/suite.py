@@ -9,7 +9,8 @@ A suite is TOML::
     heldout_fraction = 0.25   # views kept out of calibration, for rmse_heldout_px
     repetitions = 1           # datasets per rig (new poses, new noise)
     spp = 16                  # samples per pixel of the renders
-    timeout_s = 120           # time limit of one calibration (a hung method becomes a "timeout" row)
+    timeout_s = 120           # CPU-time limit of one calibration (a hung method becomes a "timeout" row)
+    wall_timeout_s = 0        # its wall-clock cap (0: 4 * timeout_s + 60 s; for a method that waits)
     methods = ["opencv-omnidir", "opencv-omnidir-ucm", "opencv-fisheye"]
 
     [[suite.observations]]    # one or more observation modes
@@ -40,9 +41,8 @@ A suite is TOML::
     kind = "external"
     command = "my_calib --in {input} --out {output}"
 
-    [check]                   # optional: tolerances of `omnibench check` per metric
-    rmse_heldout_px = { rel = 0.25, abs = 0.02 }   # worse when new > base (1 + rel) + abs
-    failure_rate = { abs = 0.0 }
+    [check.images]            # optional: tolerances of `omnibench check` (bench/baseline.py),
+    rmse_heldout_px = { rel = 0.05, floor = 0.002 }   # per observation mode or for all ([check])
 
     [target]                  # optional, defaults: 9 x 6 inner corners, 40 mm
     inner_corners = [9, 6]
@@ -88,7 +88,10 @@ SUITE_FIELDS = {
     "heldout_fraction": Field(0.25, "fraction of views held out of calibration"),
     "repetitions": Field(1, "datasets per rig"),
     "spp": Field(16, "samples per pixel of the renders"),
-    "timeout_s": Field(120.0, "time limit of one calibration task", "s"),
+    "timeout_s": Field(120.0, "CPU-time limit of one calibration task (user + system time of its process, so "
+                       "machine load does not turn a result into a timeout)", "s"),
+    "wall_timeout_s": Field(0.0, "wall-clock cap of one calibration task, for a method that waits without "
+                            "computing (0: 4 * timeout_s + 60 s)", "s"),
     "render": REALISM_FIELDS,
     "projection_diff": Field(False, "also calibrate on two disjoint halves of the training views and "
                              "report their projection difference (mrcal-style)"),
@@ -185,7 +188,7 @@ class Suite:
     observations: list[dict]
     methods: list[str]
     sha256: str = field(default="")
-    check: dict = field(default_factory=dict)  # regression tolerances: metric -> {rel, abs}
+    check: dict = field(default_factory=dict)  # regression tolerances: mode or '*' -> metric -> {rel, floor}
     #: display name -> {"kind": registry name, "kwargs": constructor arguments} (``[[methods]]`` tables)
     method_specs: dict = field(default_factory=dict)
 
@@ -299,21 +302,48 @@ def _sweep_entries(sweeps: list, path, text: str) -> list[RigEntry]:
 
 
 def _parse_check(table: dict, path, text: str) -> dict:
-    """``[check]``: per metric ``{rel = .., abs = ..}`` tolerances for ``omnibench check``."""
-    from omnibench.reports.metrics import METRICS
+    """``[check]``: tolerances of ``omnibench check``, ``{mode or "*": {metric: {rel, floor}}}``.
 
-    valid = METRICS.names() + ["failure_rate"]
-    out = {}
-    for metric, tol in table.items():
-        if metric not in valid:
-            e = ConfigError(f"unknown metric check.{metric}; valid: {', '.join(valid)}", metric)
+    ``[check] metric = {rel = .., floor = ..}`` applies to every observation
+    mode, ``[check.images] metric = {..}`` to one (see bench/baseline.py).
+    """
+    from .baseline import CHECKED
+
+    fields = {"rel": Field(0.0, "relative tolerance (of |base|)"),
+              "floor": Field(0.0, "smallest allowed change, in the metric's unit")}
+    out: dict[str, dict] = {}
+
+    def one(mode: str, metric: str, tol) -> None:
+        if metric not in CHECKED:
+            e = ConfigError(f"unknown checked metric check.{metric}; valid: {', '.join(sorted(CHECKED))} "
+                            f"(or an observation mode: {', '.join(MODES)})", metric)
             raise _located(e, path, text)
         try:
-            out[metric] = fill_spec({"rel": Field(0.0, "relative tolerance"), "abs": Field(0.0, "absolute tolerance")},
-                                    tol if isinstance(tol, dict) else {"abs": tol}, prefix=f"check.{metric}.")
+            out.setdefault(mode, {})[metric] = fill_spec(fields, tol if isinstance(tol, dict) else {"floor": tol},
+                                                         prefix=f"check.{metric}.")
         except ConfigError as e:
             raise _located(e, path, text, hint=metric) from None
+
+    for name, value in table.items():
+        if name in MODES and isinstance(value, dict) and all(isinstance(v, dict) for v in value.values()):
+            for metric, tol in value.items():
+                one(name, metric, tol)
+        else:
+            one("*", name, value)
     return out
+
+
+def restrict(suite: Suite, rigs=None, methods=None) -> Suite:
+    """The suite with only these rigs and methods (None or empty: all); unknown names are a ConfigError."""
+    import dataclasses
+
+    for what, names, valid in (("rig", rigs, [r.name for r in suite.rigs]), ("method", methods, suite.methods)):
+        for n in names or ():
+            if n not in valid:
+                raise ConfigError(f"the suite {suite.name!r} has no {what} {n!r}; valid: {', '.join(valid)}")
+    return dataclasses.replace(
+        suite, rigs=[r for r in suite.rigs if not rigs or r.name in rigs],
+        methods=[m for m in suite.methods if not methods or m in methods])
 
 
 def load_suite(path) -> Suite:

@@ -131,6 +131,36 @@ class ExternalMethod:
             raise CalibrationFailed(f"{self.name}: bad placeholder in command ({e}); valid: "
                                     f"{', '.join('{' + k + '}' for k in values)}") from None
 
+    def code_identity(self) -> str:
+        """What the command runs, for the cache key: the digest of every file it names.
+
+        A token of the command that is an existing file (a script, a binary,
+        a configuration) counts by its content (Python by its normalised
+        source), a module after ``-m`` by its source (omnibench's modules with
+        their import closure); the command string is in the key already. A
+        fixed script is therefore a cache miss, not its cached failure.
+        """
+        import importlib.util
+
+        from omnibench.fingerprint import PACKAGE, fingerprint, source_digest
+
+        tokens = shlex.split(self.command) if isinstance(self.command, str) else list(self.command)
+        parts = []
+        for prev, tok in zip([""] + tokens, tokens):
+            if prev == "-m":
+                if tok == PACKAGE or tok.startswith(PACKAGE + "."):
+                    parts.append(f"-m {tok}:{fingerprint(tok)}")
+                    continue
+                try:
+                    spec = importlib.util.find_spec(tok)
+                except (ImportError, ValueError):
+                    spec = None
+                if spec is not None and spec.origin and os.path.isfile(spec.origin):
+                    parts.append(f"-m {tok}:{source_digest(spec.origin)}")
+            elif "{" not in tok and os.path.isfile(tok):
+                parts.append(f"{tok}:{source_digest(tok)}")
+        return "; ".join(parts)
+
     def _run(self, argv, shell: bool, cwd: Path) -> tuple[int, str, float]:
         t0 = time.perf_counter()
         proc = subprocess.Popen(argv, shell=shell, cwd=cwd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,

@@ -39,6 +39,8 @@ from .common import cv_error_line, split_views, training_rmse
 _F = cv2.fisheye
 _FIX_K = _F.CALIB_FIX_K1 | _F.CALIB_FIX_K2 | _F.CALIB_FIX_K3 | _F.CALIB_FIX_K4
 _MIN_POINTS_PER_VIEW = 4  # a homography per view starts the extrinsics
+# cv2.fisheye's messages when a view's corners cannot be undistorted to x/z for the initial pose
+_INIT_POSE_ERRORS = ("can be undistorted to estimate the initial pose", "Cannot compute the initial pose")
 
 
 def _flag_names(flags: int) -> list[str]:
@@ -140,7 +142,12 @@ class OpenCVFisheye:
         ok = [c for _, c, _ in tried if c is not None]
         summary = "; ".join(f"{s}: {msg}" for s, _, msg in tried)
         if not ok:
-            raise CalibrationFailed(f"{self.name}: {summary}")
+            why = ""
+            if any(m in summary for m in _INIT_POSE_ERRORS):
+                why = (" (the initial pose needs the corners undistorted to x/z under the start intrinsics; "
+                       "cv2.fisheye cannot represent rays 90 degrees or more off axis, and corners it cannot "
+                       "undistort leave too few for a view's homography)")
+            raise CalibrationFailed(f"{self.name}: every attempt failed{why}: {summary}")
         best = min(ok, key=score)
         best.info["attempts"] = summary
         best.info["seconds"] = time.perf_counter() - t0

@@ -49,6 +49,7 @@ _metric("c_err_px", "px", "|(cx, cy) - (cx_true, cy_true)|, Euclidean, against t
 _metric("obs_rmse_px", "px", "RMS distance of the observed corners to q_true: the noise in points mode, the detector's error in images mode")
 _metric("views_used", "views", "training views the method actually used (OpenCV omnidir drops some)")
 _metric("time_s", "s", "wall time of calibrate()")
+_metric("cpu_s", "s", "CPU time (user + system) of the whole calibration task's process: calibrate() and the evaluation")
 
 
 def residuals_px(q_obs: np.ndarray, q_hat: np.ndarray) -> np.ndarray:

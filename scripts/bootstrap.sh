@@ -5,7 +5,8 @@
 #    is present; otherwise a warning (rendering then falls back to scalar_rgb).
 #  - Debian's python3-mrcal (the mrcal-* methods), with apt when running as root.
 #  - .venv with Python 3.11 or 3.12 and the package (editable) with its
-#    dependencies from pyproject.toml, reinstalled when pyproject.toml changes.
+#    dependencies from pyproject.toml at the versions pinned in constraints.txt,
+#    reinstalled when either file changes (refresh the pins with `make lock`).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 VENV=${VENV:-.venv}
@@ -64,10 +65,14 @@ if [ ! -x "$VENV/bin/python" ]; then
   "$PY" -m venv "$VENV"
 fi
 STAMP="$VENV/.omnibench-installed"
-if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
-  echo "bootstrap: installing omnibench and its dependencies into $VENV"
+# OMNIBENCH_UNPINNED=1 (make lock): the newest versions pyproject.toml allows, not constraints.txt's
+CONSTRAINTS=(-c constraints.txt)
+[ -n "${OMNIBENCH_UNPINNED:-}" ] && CONSTRAINTS=()
+if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ] || [ constraints.txt -nt "$STAMP" ]; then
+  echo "bootstrap: installing omnibench and its dependencies into $VENV${CONSTRAINTS:+ (pinned by constraints.txt)}"
   "$VENV/bin/python" -m pip install -q --disable-pip-version-check --upgrade pip 2>/dev/null || true
-  "$VENV/bin/python" -m pip install -q --disable-pip-version-check -e . 2>&1 | grep -v "^WARNING: Location" || true
+  "$VENV/bin/python" -m pip install -q --disable-pip-version-check "${CONSTRAINTS[@]}" -e . 2>&1 \
+    | grep -v "^WARNING: Location" || true
   "$VENV/bin/python" -c "import omnibench.bench.cli, mitsuba, cv2.omnidir" || { echo "bootstrap: install failed" >&2; exit 1; }
   touch "$STAMP"
 fi

@@ -6,8 +6,14 @@ import pytest
 
 @pytest.fixture(scope="session", autouse=True)
 def _private_cache(tmp_path_factory):
-    """Tests never read or fill the user's cache (~/.cache/omnibench)."""
-    os.environ["OMNIBENCH_CACHE"] = str(tmp_path_factory.mktemp("omnibench-cache"))
+    """Tests never read or fill the user's cache (~/.cache/omnibench).
+
+    ``make test`` passes ``OMNIBENCH_TEST_CACHE``, a folder it made empty, so
+    that its `omnibench check` after pytest reuses the renders of the tests
+    (tests/test_check.py renders the quick suite); otherwise a fresh folder.
+    """
+    given = os.environ.get("OMNIBENCH_TEST_CACHE")
+    os.environ["OMNIBENCH_CACHE"] = given or str(tmp_path_factory.mktemp("omnibench-cache"))
     yield
 
 

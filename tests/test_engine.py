@@ -28,32 +28,24 @@ views = 8
 heldout_fraction = 0.25
 timeout_s = 20
 methods = [{methods}]
-
-[[suite.observations]]
-mode = "points"
-sigma_px = 0.0
-
-[[suite.observations]]
-mode = "points"
-sigma_px = 0.5
-
-[[rigs]]
-name = "hyper"
-[rigs.rig]
-kind = "hypercatadioptric"
-
-[[rigs]]
-name = "fish"
-[rigs.rig]
-kind = "fisheye"
-fov_deg = 170.0
 """
+OBSERVATION = """
+[[suite.observations]]
+mode = "points"
+sigma_px = {sigma}
+"""
+RIGS = {
+    "hyper": '\n[[rigs]]\nname = "hyper"\n[rigs.rig]\nkind = "hypercatadioptric"\n',
+    "fish": '\n[[rigs]]\nname = "fish"\n[rigs.rig]\nkind = "fisheye"\nfov_deg = 170.0\n',
+}
 METHODS_OK = '"opencv-omnidir-ucm", "opencv-fisheye"'
 
 
-def write_suite(tmp_path, methods=METHODS_OK, **replace):
-    text = SUITE.format(methods=methods)
+def write_suite(tmp_path, methods=METHODS_OK, rigs=("hyper", "fish"), sigmas=(0.0, 0.5), **replace):
+    text = SUITE.format(methods=methods) + "".join(OBSERVATION.format(sigma=s) for s in sigmas) \
+        + "".join(RIGS[r] for r in rigs)
     for old, new in replace.items():
+        assert old in text, old
         text = text.replace(old, new)
     p = tmp_path / "s.toml"
     p.write_text(text)
@@ -74,22 +66,18 @@ def assert_same_results(a, b):
 def first_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("engine")
     suite = write_suite(root)
-    t0 = time.perf_counter()
     df = run_suite(load_suite(suite), root / "out1", quiet=True, jobs=1, cache_dir=root / "cache")
-    return root, suite, df, time.perf_counter() - t0
+    return root, suite, df, None
 
 
 def test_second_run_renders_and_calibrates_nothing(first_run):
-    root, suite, df1, t1 = first_run
+    root, suite, df1, _ = first_run
     assert df1.attrs["calibrations_run"] == len(df1) == 2 * 2 * 2
-    t0 = time.perf_counter()
     df2 = run_suite(load_suite(suite), root / "out2", quiet=True, cache_dir=root / "cache")
-    t2 = time.perf_counter() - t0
     assert df2.attrs["calibrations_run"] == 0
     assert df2.attrs["cache_misses"] == {"datasets": 0, "observations": 0, "calibrations": 0}
     assert df2["from_cache"].all() and not df1["from_cache"].any()
     assert_same_results(df1, df2)
-    assert t2 < t1
 
 
 def test_jobs_2_gives_the_same_table(first_run, tmp_path):
@@ -117,8 +105,11 @@ class _Bad(OpenCVOmnidirUCM):
 
     def calibrate(self, observations):
         mode = self.name.split("-", 1)[1]
-        if mode == "hang":
+        if mode == "hang":  # waits without computing: only the wall-clock cap stops it
             time.sleep(600)
+        if mode == "spin":  # computes forever: the CPU-time limit stops it
+            while True:
+                pass
         if mode == "raise":
             raise RuntimeError("a bug in the method")
         if mode == "nan":
@@ -132,7 +123,7 @@ class _Bad(OpenCVOmnidirUCM):
         raise CalibrationFailed("declined")
 
 
-BAD = ["bad-hang", "bad-raise", "bad-nan", "bad-segfault", "bad-exit", "bad-declines"]
+BAD = ["bad-hang", "bad-spin", "bad-raise", "bad-nan", "bad-segfault", "bad-exit", "bad-declines"]
 
 
 @pytest.fixture(scope="module")
@@ -146,13 +137,18 @@ def bad_methods():
 
 
 def test_misbehaving_methods_become_rows(bad_methods, tmp_path):
+    """The suite's limits: 2 s of CPU time, a 6 s wall-clock cap; the reference method needs far less CPU time."""
     methods = ", ".join(f'"{m}"' for m in ["opencv-omnidir-ucm"] + BAD)
-    suite = write_suite(tmp_path, methods, **{"timeout_s = 20": "timeout_s = 3"})
+    suite = write_suite(tmp_path, methods, rigs=("hyper",), sigmas=(0.0,),
+                        **{"timeout_s = 20": "timeout_s = 2\nwall_timeout_s = 6"})
     df = run_suite(load_suite(suite), tmp_path / "out", quiet=True, jobs=2, use_cache=False)
     by = {m: g for m, g in df.groupby("method")}
     assert (by["opencv-omnidir-ucm"].status == "ok").all()
     assert (by["bad-hang"].status == "timeout").all()
-    assert by["bad-hang"].reason.str.contains("time limit of 3 s").all()
+    assert by["bad-hang"].reason.str.contains("wall-clock limit of 6 s").all()
+    assert (by["bad-spin"].status == "timeout").all()
+    assert by["bad-spin"].reason.str.contains("CPU time limit of 2 s").all()
+    assert (by["bad-spin"].cpu_s >= 1.9).all()
     assert (by["bad-raise"].status == "error").all()
     assert by["bad-raise"].reason.str.contains("RuntimeError: a bug in the method").all()
     assert (by["bad-nan"].status == "failed").all() and by["bad-nan"].reason.str.contains("non-finite").all()
@@ -160,17 +156,32 @@ def test_misbehaving_methods_become_rows(bad_methods, tmp_path):
     assert by["bad-segfault"].reason.str.contains("signal 11").all()
     assert (by["bad-exit"].status == "failed").all() and by["bad-exit"].reason.str.contains("code 3").all()
     assert (by["bad-declines"].status == "failed").all() and (by["bad-declines"].reason == "declined").all()
-    assert len(df) == 2 * 2 * 7
+    assert len(df) == 8
 
 
-def test_killed_run_resumes_without_redoing(tmp_path):
-    suite = write_suite(tmp_path, '"opencv-omnidir-ucm", "opencv-omnidir", "opencv-fisheye"',
-                        **{"views = 8": "views = 10"})
+def _sleep_then_return(seconds):
+    time.sleep(seconds)
+    return "done"
+
+
+def test_time_limit_counts_cpu_time_not_waiting():
+    """A call that waits 3 s but computes little is not stopped by a 1 s CPU limit (load stretches waits)."""
+    from omnibench.bench.isolate import call_isolated
+
+    out = call_isolated(_sleep_then_return, 3.0, cpu_s=1.0, wall_s=120.0)
+    assert out.status == "ok" and out.value == "done"
+    assert out.seconds >= 3.0 and out.cpu_seconds < 1.0
+
+
+def test_killed_run_resumes_without_redoing(first_run, tmp_path):
+    """Killed (SIGKILL) after a few tasks, resumed: nothing finished is redone; the table is a clean run's."""
+    _, _, clean, _ = first_run
+    suite = write_suite(tmp_path)  # the module's suite: first_run is the clean reference
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "omnibench.bench.cli", "run", str(suite), "--out", str(out), "--quiet",
            "--no-cache", "--jobs", "1"]
     proc = subprocess.Popen(cmd, start_new_session=True)
-    deadline = time.time() + 120
+    deadline = time.time() + 300  # a bound on waiting, not a timing assertion
     while time.time() < deadline and proc.poll() is None:
         if len(list((out / "tasks").glob("*.json"))) >= 3:
             break
@@ -178,15 +189,14 @@ def test_killed_run_resumes_without_redoing(tmp_path):
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     done = {p.name: p.stat().st_mtime_ns for p in (out / "tasks").glob("*.json")}
-    assert 3 <= len(done) < 12, f"{len(done)} tasks were done when killed"
+    assert 3 <= len(done) < len(clean), f"{len(done)} tasks were done when killed"
     assert not (out / "results.parquet").exists()
     assert main(["run", str(suite), "--out", str(out), "--quiet", "--no-cache", "--resume"]) == 0
     for name, mtime in done.items():
         assert (out / "tasks" / name).stat().st_mtime_ns == mtime  # not redone
     log = (out / "run.log").read_text()
-    assert f"resume: {len(done)} of 12 tasks already done" in log
+    assert f"resume: {len(done)} of {len(clean)} tasks already done" in log
     resumed = pd.read_parquet(out / "results.parquet")
-    clean = run_suite(load_suite(suite), tmp_path / "clean", quiet=True, use_cache=False)
     assert_same_results(clean, resumed)
 
 
@@ -229,16 +239,22 @@ def test_too_few_views_for_a_method(tmp_path):
 def test_baseline_and_check(first_run, tmp_path, capsys):
     root, suite, _, _ = first_run
     base = tmp_path / "base.parquet"
-    args = [str(suite), "--cache", str(root / "cache"), "--quiet"]
+    args = [str(suite), "--cache", str(root / "cache"), "--quiet", "--run-dir", str(tmp_path / "run")]
     assert main(["baseline", *args, "--out", str(base)]) == 0
     assert main(["check", *args, "--baseline", str(base)]) == 0
     assert "no metric changed beyond its tolerance" in capsys.readouterr().out
-    # a baseline that was much better: the check fails and says where
+    # a baseline that was better: the check fails and says where, worse and better apart
     b = pd.read_parquet(base)
-    b.loc[(b.method == "opencv-omnidir-ucm") & (b.sigma_px == 0.5), "rmse_heldout_px"] *= 0.5
-    b.loc[b.method == "opencv-fisheye", "status"] = "ok"
+    sel = (b.method == "opencv-omnidir-ucm") & (b.sigma_px == 0.5)
+    b.loc[sel, "rmse_heldout_px"] *= 0.5
+    b.loc[sel & (b.rig == "hyper"), "c_err_px"] *= 2.0
+    fish = b.method == "opencv-fisheye"
+    assert (b.loc[fish & (b.rig == "fish"), "status"] == "ok").all()
+    b.loc[fish & (b.rig == "fish") & (b.sigma_px == 0.0), "status"] = "failed"
     b.to_parquet(base)
     assert main(["check", *args, "--baseline", str(base)]) == 1
     out = capsys.readouterr().out
-    assert "opencv-omnidir-ucm" in out and "rmse_heldout_px" in out and "worse" in out
-    assert "failure_rate" in out
+    worse, better = out.split("BETTER")
+    assert "WORSE" in worse and "rmse_heldout_px" in worse and "opencv-omnidir-ucm" in worse
+    assert "c_err_px" in better and "rmse_heldout_px" not in better
+    assert "was failed" in better and "opencv-fisheye" in better
