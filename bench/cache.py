@@ -52,9 +52,10 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
 class Cache:
     """``None`` root = disabled (every lookup misses, nothing is stored); ``off``: kinds never read nor written."""
 
-    def __init__(self, root: Path | None, off: tuple[str, ...] = ()):
+    def __init__(self, root: Path | None, off: tuple[str, ...] = (), warn=None):
         self.root = Path(root) if root is not None else None
         self.off = set(off)
+        self.warn = warn or (lambda msg: None)
         self.hits = {"datasets": 0, "observations": 0, "calibrations": 0}
         self.misses = {"datasets": 0, "observations": 0, "calibrations": 0}
 
@@ -85,4 +86,9 @@ class Cache:
     def put_pickle(self, kind: str, k: str, value) -> None:
         p = None if kind in self.off else self._path(kind, k, "pkl")
         if p is not None:
-            atomic_write_bytes(p, pickle.dumps(value))
+            try:
+                atomic_write_bytes(p, pickle.dumps(value))
+            except OSError as e:  # a full disk or a folder gone read-only: the run goes on without the cache
+                self.warn(f"warning: cannot write the cache at {self.root} ({e.strerror or e}): "
+                          "running without it from here on")
+                self.root = None

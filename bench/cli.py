@@ -15,10 +15,14 @@ def _cmd_render(args) -> int:
     from omnibench.renderers.render import render_dataset
     from omnibench.renderers.targets import Chessboard
 
+    if args.views < 1:
+        raise ConfigError(f"--views {args.views}: a dataset needs at least one view")
+    if args.spp < 1:
+        raise ConfigError(f"--spp {args.spp}: at least one sample per pixel")
     _, rig = load_rig_file(args.rig)
     t0 = time.perf_counter()
     out = render_dataset(rig, Chessboard(), args.views, args.seed, args.out, spp=args.spp,
-                         images=not args.no_images)
+                         images=not args.no_images, force=args.force)
     if not args.no_images:
         from omnibench.renderers.contact_sheet import write_contact_sheet
 
@@ -123,6 +127,10 @@ def _cmd_perf(args) -> int:
 def _cmd_report(args) -> int:
     from omnibench.reports.report import write_report
 
+    if not (Path(args.results) / "results.parquet").is_file():
+        raise ConfigError(f"{args.results}: no results.parquet here (write one with `omnibench run SUITE --out "
+                          f"{args.results}`)")
+
     print(f"report: {write_report(args.results, args.out)}")
     return 0
 
@@ -194,6 +202,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", required=True, help="dataset folder to write")
     r.add_argument("--spp", type=int, default=16, help="samples per pixel (default 16)")
     r.add_argument("--no-images", action="store_true", help="ground truth only (for points observations)")
+    r.add_argument("--force", action="store_true",
+                   help="write into a non-empty folder that holds no omnibench dataset (nothing is deleted)")
     r.set_defaults(func=_cmd_render)
 
     r = sub.add_parser("run", help="run a suite: render, calibrate, evaluate, write results and report",
@@ -272,12 +282,27 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    """The command line; errors are one line on stderr, never a traceback.
+
+    Exit status: 0 ok, 1 a check that failed or a file that could not be
+    written (disk full, read-only), 2 a configuration error, 130 interrupted.
+    """
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
     except ConfigError as e:
         print(f"omnibench: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        resume = ""
+        if getattr(args, "command", "") == "run":
+            resume = f"; resume with: omnibench run {args.suite} --out {args.out} --resume"
+        print(f"omnibench: interrupted{resume}", file=sys.stderr)
+        return 130
+    except OSError as e:
+        where = f" {e.filename}" if getattr(e, "filename", None) else ""
+        print(f"omnibench: error: cannot write or read{where}: {e.strerror or e}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -32,8 +32,64 @@ def split_views(n: int, heldout_fraction: float, seed: int) -> tuple[list[int], 
     return sorted(perm[k:].tolist()), sorted(perm[:k].tolist())
 
 
+#: the sanity gate (:func:`sanity_gate`), the same for every method
+GATE_TRAIN_FLOOR_PX = 10.0  # a training RMSE above max(this, GATE_TRAIN_NOISE_FACTOR x the noise) is no fit
+GATE_TRAIN_NOISE_FACTOR = 20.0
+GATE_HELDOUT_INVALID_FRAC = 0.5  # more held-out corners than this cannot be reprojected (or their view posed)
+GATE_FOCAL_RANGE = (0.01, 100.0)  # |fx|, |fy| within these multiples of the image diagonal
+GATE_CENTRE_MARGIN = 1.0  # (cx, cy) within this many image sizes outside the image
+
+
+def sanity_gate(row: dict, params: dict, image_size, noise_px: float | None) -> str | None:
+    """Why an ``ok`` calibration is no usable result (None: it passes); its numbers stay in the row.
+
+    One gate for every method, so that no adapter needs bounds of its own:
+
+    - a non-finite training RMSE, or no held-out corner that can be reprojected;
+    - a training RMSE above ``max(GATE_TRAIN_FLOOR_PX, GATE_TRAIN_NOISE_FACTOR *
+      noise_px)``: the observations cannot allow it (``noise_px``: the
+      observations' RMS distance to the truth, the noise in points mode and the
+      detector's error in images mode; unknown for real images, then the floor);
+    - more than ``GATE_HELDOUT_INVALID_FRAC`` of the training corners the result
+      cannot project with its own poses, or of the held-out corners the model
+      cannot project or whose view could not be posed;
+    - degenerate parameters: a focal length outside ``GATE_FOCAL_RANGE`` times the
+      image diagonal, a principal point more than ``GATE_CENTRE_MARGIN`` image
+      sizes outside the image.
+    """
+    w, h = (float(x) for x in image_size)
+    train = row.get("rmse_train_px", np.nan)
+    if not np.isfinite(train):
+        return "no training corner can be reprojected with the result (non-finite training RMSE)"
+    if row.get("train_invalid_frac", 0.0) > GATE_HELDOUT_INVALID_FRAC:
+        return (f"{100 * row['train_invalid_frac']:.0f} % of the training corners cannot be reprojected with the "
+                f"result's own poses (limit {100 * GATE_HELDOUT_INVALID_FRAC:.0f} %)")
+    noise = noise_px if noise_px is not None and np.isfinite(noise_px) else 0.0
+    limit = max(GATE_TRAIN_FLOOR_PX, GATE_TRAIN_NOISE_FACTOR * noise)
+    if train > limit:
+        return (f"training RMSE {train:.4g} px is far above what the observations allow "
+                f"(limit {limit:.3g} px: max({GATE_TRAIN_FLOOR_PX:g} px, {GATE_TRAIN_NOISE_FACTOR:g} x their "
+                f"{noise:.3g} px RMS from the truth))")
+    if row.get("views_heldout", 0):
+        frac = row.get("heldout_invalid_frac", 0.0)
+        if frac > GATE_HELDOUT_INVALID_FRAC or not np.isfinite(row.get("rmse_heldout_px", np.nan)):
+            return (f"{100 * frac:.0f} % of the held-out corners cannot be reprojected (the model cannot project "
+                    f"them or their view could not be posed; limit {100 * GATE_HELDOUT_INVALID_FRAC:.0f} %)")
+    diag = float(np.hypot(w, h))
+    for name in ("fx", "fy"):
+        f = params.get(name)
+        if f is not None and not GATE_FOCAL_RANGE[0] * diag <= abs(f) <= GATE_FOCAL_RANGE[1] * diag:
+            return (f"degenerate parameters: |{name}| = {abs(f):.4g} px, outside {GATE_FOCAL_RANGE[0]:g}-"
+                    f"{GATE_FOCAL_RANGE[1]:g} x the image diagonal ({diag:.0f} px)")
+    cx, cy = params.get("cx"), params.get("cy")
+    m = GATE_CENTRE_MARGIN
+    if cx is not None and cy is not None and not (-m * w <= cx <= (1 + m) * w and -m * h <= cy <= (1 + m) * h):
+        return f"degenerate parameters: principal point ({cx:.4g}, {cy:.4g}) px far outside the {w:.0f}x{h:.0f} image"
+    return None
+
+
 def evaluate(method, train_obs, heldout_obs, equivalent: dict, rays: dict | None = None,
-             maps: bool = False, diff: bool = False) -> dict:
+             maps: bool = False, diff: bool = False, noise_px: float | None = None) -> dict:
     """Calibrate on ``train_obs``; metrics of the training and held-out views.
 
     ``rays``: the rig's true bearings on a pixel grid (``renderers/truth.py``)
@@ -42,9 +98,15 @@ def evaluate(method, train_obs, heldout_obs, equivalent: dict, rays: dict | None
     report's figures). ``diff`` adds the projection difference of two
     calibrations from disjoint halves of the training views.
 
-    ``status`` is ``ok``, ``failed`` (the method raised CalibrationFailed: a
-    result, with its reason) or ``error`` (anything else: a bug, with the
-    exception).
+    ``status`` is ``ok``, ``failed`` (the method raised CalibrationFailed, or
+    its result did not pass :func:`sanity_gate`: a result, with its reason;
+    the gate keeps the numbers in the row) or ``error`` (anything else: a bug,
+    with the exception). ``noise_px``: the observations' RMS distance to the
+    truth, for the gate.
+
+    Held-out coverage: ``heldout_views_posed`` of ``views_heldout`` views could
+    be posed, ``heldout_corners_used`` corners are in the held-out RMSE; the
+    ``reason`` of an ``ok`` row names the views that could not be posed.
     """
     row = {"status": "ok", "reason": "", "views_train": len(train_obs.views), "views_heldout": len(heldout_obs.views)}
     if len(train_obs.views) < method.min_views:
@@ -60,8 +122,9 @@ def evaluate(method, train_obs, heldout_obs, equivalent: dict, rays: dict | None
     row["time_s"] = time.perf_counter() - t0
     row["views_used"] = len(cal.views_used)
     used = [v for v in train_obs.views if v.view in cal.T_cam_target]
-    e_train, _ = reprojection_errors(cal, used, cal.T_cam_target)
+    e_train, n_train_invalid = reprojection_errors(cal, used, cal.T_cam_target)
     row["rmse_train_px"] = rmse_px(e_train)
+    row["train_invalid_frac"] = n_train_invalid / max(len(e_train), 1)
     poses, pose_failures = {}, []
     for v in heldout_obs.views:
         try:
@@ -95,14 +158,23 @@ def evaluate(method, train_obs, heldout_obs, equivalent: dict, rays: dict | None
         row.update(ra)
     n_held = sum(len(v) for v in heldout_obs.views)
     row["heldout_invalid_frac"] = (n_invalid + sum(len(v) for v in heldout_obs.views if v.view not in poses)) / max(n_held, 1)
+    row["heldout_views_posed"] = len(posed)
+    row["heldout_corners_used"] = int(np.count_nonzero(np.isfinite(e_held)))
     if pose_failures:
-        row["reason"] = "; ".join(pose_failures)
+        row["reason"] = (f"{len(pose_failures)} of {len(heldout_obs.views)} held-out views could not be posed "
+                         "(their corners count as invalid): " + "; ".join(pose_failures))
     row.update(parameter_errors(cal.model, cal.params, equivalent))
     row["params"] = json.dumps(cal.params)
     if len(cal.params) <= 16:  # one column per parameter; generic models (splined) only in "params"
         for k, val in cal.params.items():
             row[f"p_{k}"] = val
     row["info"] = json.dumps(cal.info, default=str)
+    gate = sanity_gate(row, cal.params, train_obs.image_size, noise_px)
+    if gate is not None:
+        note = cal.info.get("gate_note")  # the method's own explanation of a poor result, if it has one
+        row["status"], row["reason"] = "failed", "sanity gate: " + gate + (f"; {note}" if note else "") \
+            + (f"; {row['reason']}" if row["reason"] else "")
+        return row
     if diff:
         row.update(_halves_diff(method, train_obs, rays, maps))
     return row
@@ -144,4 +216,4 @@ def run_task(payload: dict) -> dict:
     kwargs = payload.get("method_kwargs", {})
     method = build_method(cls, {"kind": payload["method"], **kwargs})
     return evaluate(method, payload["train"], payload["heldout"], payload["equivalent"], payload.get("rays"),
-                    payload.get("maps", False), payload.get("diff", False))
+                    payload.get("maps", False), payload.get("diff", False), payload.get("noise_px"))

@@ -126,6 +126,14 @@ class Running:
             return self.outcome
         return None
 
+    def kill(self) -> None:
+        """Stop the child now (the outcome is then never read)."""
+        if self.outcome is None:
+            try:
+                self._kill()
+            except (ChildProcessError, OSError):
+                pass
+
     def _kill(self) -> float:
         try:
             os.kill(self.pid, signal.SIGKILL)

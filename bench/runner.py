@@ -26,6 +26,7 @@ import platform
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -33,6 +34,7 @@ import numpy as np
 
 from omnibench import __version__
 from omnibench.dataset import load_dataset
+from omnibench.errors import ConfigError
 from omnibench.observe import observe
 from omnibench.reports.metrics import observation_rmse_px
 
@@ -155,22 +157,57 @@ def prepare_datasets(suite, out_dir: Path, cache: Cache, log) -> list[dict]:
             seed = derived_seed(s["seed"], entry.name, rep, "dataset")
             target = load_target(entry.target or suite.target)
             k = _dataset_key(entry, target, s, suite.pose, seed, need_images[entry.name])
-            folder = cache.dataset_dir(k) or (out_dir / "datasets" / f"{entry.name}-rep{rep}")
+            folder = cache.dataset_dir(k) or link
+            if link.is_symlink():  # a run folder of an older version linked its datasets into the cache
+                link.unlink()
             if (folder / "dataset.json").is_file():
                 cache.hits["datasets"] += 1
             else:
                 cache.misses["datasets"] += 1
                 t0 = time.perf_counter()
-                render_dataset(entry.rig, target, s["views"], seed, folder, spp=s["spp"],
-                               images=need_images[entry.name], pose=suite.pose, realism=s["render"])
+                render = lambda where: render_dataset(  # noqa: E731
+                    entry.rig, target, s["views"], seed, where, spp=s["spp"], images=need_images[entry.name],
+                    pose=suite.pose, realism=s["render"])
+                try:
+                    render(folder)
+                except OSError as e:
+                    if folder == link:
+                        raise
+                    log(f"warning: cannot write the dataset into the cache at {cache.root} ({e.strerror or e}): "
+                        "running without the cache from here on")
+                    cache.root, folder = None, link
+                    render(folder)
                 log(f"[{entry.name} rep {rep}] rendered {s['views']} views in {time.perf_counter() - t0:.1f} s")
             if folder != link:
-                link.parent.mkdir(parents=True, exist_ok=True)
-                if link.is_symlink() or link.exists():
-                    link.unlink() if link.is_symlink() else shutil.rmtree(link)
-                link.symlink_to(folder.resolve(), target_is_directory=True)
-            out.append({"entry": entry, "rep": rep, "dataset": load_dataset(folder), "key": k, "seed": seed})
+                link_dataset(folder, link)
+            out.append({"entry": entry, "rep": rep, "dataset": load_dataset(link), "key": k, "seed": seed})
     return out
+
+
+def link_dataset(src: Path, dst: Path) -> None:
+    """``dst``: the dataset ``src`` (a cache entry) as a folder of the run's own, files hard-linked.
+
+    Hard links cost no space and, unlike a symbolic link, survive the cache's
+    removal (``rm -rf ~/.cache/omnibench`` leaves every run folder whole);
+    across file systems the files are copied.
+    """
+    if dst.is_symlink():
+        dst.unlink()
+    elif dst.exists():
+        if (dst / "dataset.json").is_file() and (dst / "dataset.json").samefile(src / "dataset.json"):
+            return
+        shutil.rmtree(dst)  # the run folder's own earlier copy (datasets/ is the run's)
+    tmp = dst.with_name(dst.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+
+    def link_or_copy(a, b):
+        try:
+            os.link(a, b)
+        except OSError:
+            shutil.copy2(a, b)
+
+    shutil.copytree(src, tmp, copy_function=link_or_copy)
+    os.replace(tmp, dst)
 
 
 def plan_tasks(suite, datasets: list[dict], cache: Cache, log) -> list[dict]:
@@ -243,11 +280,27 @@ def plan_tasks(suite, datasets: list[dict], cache: Cache, log) -> list[dict]:
                         "payload": {"method": mspec["kind"], "method_kwargs": mspec["kwargs"],
                                     "train": obs.subset(train_ids), "heldout": obs.subset(held_ids),
                                     "equivalent": ds.equivalent, "rays": rays, "maps": split == "main",
+                                    "noise_px": obs_rmse,
                                     "diff": split == "main" and diff_here},
                         "label": f"[{entry.name} rep {rep}] {o['mode']} sigma={o['sigma_px']} {name}"
                                  + (f" cv {k} views #{j}" if split == "crossval" else ""),
                     })
+    _warn_large(tasks, suite, log)
     return tasks
+
+
+#: training corners per calibration above which the suite is warned about time and memory (the issue that
+#: set it: 500 views of 54 corners, 27000 corners, timed out in two methods at 1.6 GB within 120 s)
+LARGE_TRAINING_CORNERS = 10_000
+
+
+def _warn_large(tasks: list[dict], suite, log) -> None:
+    sizes = [sum(len(v) for v in t["payload"]["train"].views) for t in tasks if not t["skip"]]
+    if sizes and max(sizes) > LARGE_TRAINING_CORNERS:
+        log(f"warning: calibrations of up to {max(sizes)} training corners (over {LARGE_TRAINING_CORNERS}): "
+            f"some methods (OpenCV's omnidir, mrcal, the bundle adjustments' dense steps) need minutes and GBs "
+            f"at this size and may not finish within timeout_s = {suite.spec['timeout_s']:g} s of CPU time; "
+            "measure first with `omnibench perf --views N`, or use fewer views")
 
 
 def _splits(suite, name: str, method, entry, rep: int, n: int, train: list[int], held: list[int]):
@@ -297,6 +350,45 @@ def _row_from_outcome(outcome) -> dict:
     return {"status": status, "reason": reason, "time_s": outcome.seconds, "cpu_s": outcome.cpu_seconds}
 
 
+def check_run_folder(out_dir: Path, suite, resume: bool) -> None:
+    """``out_dir`` can take this run: a folder (made if missing) we may write; with ``resume``, of this suite.
+
+    ConfigError otherwise, with what to do. A resumed folder must have been made
+    by the same suite file (its sha256), or its finished tasks would be kept
+    under a suite they do not belong to.
+    """
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ConfigError(f"--out {out_dir}: exists and is not a folder; choose another --out")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        probe = tempfile.NamedTemporaryFile(dir=out_dir, prefix=".omnibench-probe-", delete=True)
+        probe.close()
+    except OSError as e:
+        raise ConfigError(f"--out {out_dir}: cannot write there ({e.strerror or e})") from None
+    made_by = out_dir / "suite.toml"
+    if resume and made_by.is_file():
+        old = hashlib.sha256(made_by.read_bytes()).hexdigest()
+        if old != suite.sha256:
+            raise ConfigError(
+                f"--resume {out_dir}: the folder was made by another suite file (sha256 {old[:12]}, this one "
+                f"{suite.sha256[:12]}); its finished tasks would not match. Run into a new folder, or without "
+                "--resume to start this folder over")
+
+
+def usable_cache_root(root: Path | None, log) -> Path | None:
+    """``root`` when the cache can be written there; else None, with a warning (the run goes on without it)."""
+    if root is None:
+        return None
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        probe = tempfile.NamedTemporaryFile(dir=root, prefix=".omnibench-probe-", delete=True)
+        probe.close()
+        return root
+    except OSError as e:
+        log(f"warning: the cache folder {root} cannot be written ({e.strerror or e}): running without the cache")
+        return None
+
+
 def run_suite(suite, out_dir, *, quiet: bool = False, jobs: int | None = None, executor: str = "local",
               scheduler: str | None = None, cache_dir=None, use_cache: bool = True, resume: bool = False,
               cache_calibrations: bool = True):
@@ -310,20 +402,22 @@ def run_suite(suite, out_dir, *, quiet: bool = False, jobs: int | None = None, e
     from tqdm import tqdm
 
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    check_run_folder(out_dir, suite, resume)
     tasks_dir = out_dir / "tasks"
     if tasks_dir.exists() and not resume:
-        shutil.rmtree(tasks_dir)
+        shutil.rmtree(tasks_dir)  # the folder's own task files (check_run_folder: it is a run folder)
     tasks_dir.mkdir(exist_ok=True)
-    cache = Cache((Path(cache_dir) if cache_dir else default_cache_dir()) if use_cache else None,
-                  off=() if cache_calibrations else ("calibrations",))
     log = _Log(out_dir / "run.log", quiet)
+    root = (Path(cache_dir) if cache_dir else default_cache_dir()) if use_cache else None
+    cache = Cache(usable_cache_root(root, log), off=() if cache_calibrations else ("calibrations",), warn=log)
     t_start = time.perf_counter()
     log(f"suite {suite.name} ({suite.path}), sha256 {suite.sha256[:12]}, cache {cache.root or 'off'}")
     atomic_write_bytes(out_dir / "suite.toml", suite.text.encode())  # the report shows what ran
     env = environment()
     stats = {}
+    ex = None
     try:
+        ex = make_executor(executor, jobs, scheduler, log)  # before rendering: an unreachable scheduler fails now
         datasets = prepare_datasets(suite, out_dir, cache, log)
         stats["datasets_s"] = time.perf_counter() - t_start
         tasks = plan_tasks(suite, datasets, cache, log)
@@ -347,9 +441,9 @@ def run_suite(suite, out_dir, *, quiet: bool = False, jobs: int | None = None, e
         if resume and rows:
             log(f"resume: {len(rows)} of {len(tasks)} tasks already done or cached")
         failures = 0
-        ex = make_executor(executor, jobs, scheduler)
-        bar = tqdm(total=len(todo), disable=quiet or not todo, file=sys.stderr, unit="task",
-                   desc=f"{suite.name}: calibrations")
+        # a progress bar only on a terminal: in a log file its redraws are noise (the task lines remain)
+        bar = tqdm(total=len(todo), disable=quiet or not todo or not sys.stderr.isatty(), file=sys.stderr,
+                   unit="task", desc=f"{suite.name}: calibrations")
         log.bar = bar
         try:
             t_cal = time.perf_counter()
@@ -367,13 +461,12 @@ def run_suite(suite, out_dir, *, quiet: bool = False, jobs: int | None = None, e
                 if row["status"] == "ok":
                     msg += f" train {row['rmse_train_px']:.3g} px, held-out {row['rmse_heldout_px']:.3g} px"
                 else:
-                    msg += f": {str(row['reason'])[:120]}"
+                    msg += f": {row['reason']}"
                 log(f"{t['label']}: {msg}")
             stats["calibrations_s"] = time.perf_counter() - t_cal
         finally:
             bar.close()
             log.bar = None
-            ex.close()
         stats["calibrations_run"] = len(todo)
         df = pd.DataFrame([rows[t["task_id"]] for t in tasks])
         stats["wall_s"] = time.perf_counter() - t_start
@@ -388,6 +481,8 @@ def run_suite(suite, out_dir, *, quiet: bool = False, jobs: int | None = None, e
             f"cache hits {cache.hits}, misses {cache.misses}")
         return df
     finally:
+        if ex is not None:
+            ex.close()
         log.close()
 
 

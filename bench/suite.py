@@ -69,6 +69,7 @@ the valid choices.
 from __future__ import annotations
 
 import hashlib
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -84,14 +85,14 @@ from omnibench.spec import Field, fill_spec
 SUITE_FIELDS = {
     "name": Field("suite", "suite name (used in reports)"),
     "seed": Field(0, "base seed of every dataset, split and noise draw"),
-    "views": Field(12, "views rendered per dataset"),
+    "views": Field(12, "views rendered per dataset", minimum=1),
     "heldout_fraction": Field(0.25, "fraction of views held out of calibration"),
-    "repetitions": Field(1, "datasets per rig"),
-    "spp": Field(16, "samples per pixel of the renders"),
+    "repetitions": Field(1, "datasets per rig", minimum=1),
+    "spp": Field(16, "samples per pixel of the renders", minimum=1),
     "timeout_s": Field(120.0, "CPU-time limit of one calibration task (user + system time of its process, so "
-                       "machine load does not turn a result into a timeout)", "s"),
+                       "machine load does not turn a result into a timeout)", "s", minimum=0.0, exclusive=True),
     "wall_timeout_s": Field(0.0, "wall-clock cap of one calibration task, for a method that waits without "
-                            "computing (0: 4 * timeout_s + 60 s)", "s"),
+                            "computing (0: 4 * timeout_s + 60 s)", "s", minimum=0.0),
     "render": REALISM_FIELDS,
     "projection_diff": Field(False, "also calibrate on two disjoint halves of the training views and "
                              "report their projection difference (mrcal-style)"),
@@ -153,7 +154,7 @@ def _check_unwarp(spec: dict, rigs: list, methods: list[str], observations: list
             raise _located(ConfigError(f"suite.unwarp.{k} must be at least 1", k), path, text)
 OBS_FIELDS = {
     "mode": Field("points", "observation mode", choices=MODES),
-    "sigma_px": Field(0.0, "per-axis Gaussian noise on q_true (points mode)", "px"),
+    "sigma_px": Field(0.0, "per-axis Gaussian noise on q_true (points mode)", "px", minimum=0.0),
 }
 RIG_ENTRY_KEYS = ("name", "file", "rig", "dataset", "target")
 
@@ -205,13 +206,20 @@ def line_of(text: str, needle: str) -> int | None:
     return None
 
 
+def line_of_key(text: str, key: str) -> int | None:
+    """1-based number of the first line of ``text`` that assigns ``key`` (``key = ...``, also inline)."""
+    pattern = re.compile(r"(^|[\s{,.])" + re.escape(key) + r"\s*=")
+    for i, line in enumerate(text.splitlines(), 1):
+        if pattern.search(line.split("#", 1)[0]):
+            return i
+    return None
+
+
 def _located(e: ConfigError, path, text: str, hint: str | None = None) -> ConfigError:
-    """The same error, prefixed ``file:line:`` from the offending field."""
-    line = None
-    for needle in filter(None, [hint, e.field and e.field.split(".")[-1]]):
-        line = line_of(text, needle)
-        if line:
-            break
+    """The same error, prefixed ``file:line:`` from the offending field (the line that sets it)."""
+    line = line_of(text, hint) if hint else None
+    if line is None and e.field:
+        line = line_of_key(text, e.field.split(".")[-1])
     where = f"{path}:{line}" if line else f"{path}"
     return ConfigError(f"{where}: {e}", e.field)
 
@@ -376,10 +384,17 @@ def parse_suite(doc: dict, text: str, path) -> Suite:
 
     methods = list(spec["methods"])
     method_specs = {}
+    # a [[methods]] table's name may be listed in suite.methods too (it then keeps its place there)
+    configured = {t.get("name") for t in doc.get("methods", []) if isinstance(t, dict)}
     for name in methods:
+        if name in configured:
+            continue
         try:
             METHODS.get(name)
         except ConfigError as e:
+            if configured - {None}:
+                e = ConfigError(f"{e}; or a [[methods]] table's name: {', '.join(sorted(configured - {None}))}",
+                                e.field)
             raise _located(e, path, text, hint=f'"{name}"') from None
         method_specs[name] = {"kind": name, "kwargs": {}}
     for i, table in enumerate(doc.get("methods", [])):
@@ -395,7 +410,8 @@ def parse_suite(doc: dict, text: str, path) -> Suite:
         if table["name"] in method_specs:
             raise _located(ConfigError(f"two methods are named {table['name']!r}", "name"), path, text,
                            hint=f'"{table["name"]}"')
-        methods.append(table["name"])
+        if table["name"] not in methods:
+            methods.append(table["name"])
         method_specs[table["name"]] = {"kind": kind, "kwargs": {k: v for k, v in table.items() if k != "kind"}}
     if not methods:
         raise _located(ConfigError("suite.methods lists no method (and there is no [[methods]] table)", "methods"),

@@ -7,5 +7,10 @@
 - :mod:`.export`: a dataset to Kalibr-, OCamCalib- and CSV-style folders.
 - :mod:`.calibio`: a :class:`~omnibench.methods.base.Calibration` to and from
   OpenCV FileStorage YAML and Kalibr camchain YAML.
-- :mod:`.cli`: ``omnibench ingest`` and ``omnibench export``.
+- :mod:`.ocamcalib_file`: a ``scaramuzza`` calibration to and from OCamCalib's
+  ``calib_results.txt``.
+- :mod:`.export_calibrations`: every calibration of a results table in those
+  formats, with an index that lists each row written or skipped and why.
+- :mod:`.cli`: ``omnibench ingest``, ``export``, ``export-calibrations`` and
+  ``convert-calibration``.
 """

@@ -1,5 +1,8 @@
 """A calibration to and from the files other tools read: OpenCV FileStorage YAML, Kalibr camchain YAML.
 
+(OCamCalib's ``calib_results.txt``, for the ``scaramuzza`` model: :mod:`omnibench.interop.ocamcalib_file`;
+:func:`read_calibration` reads all three.)
+
 OpenCV FileStorage YAML (written and read with ``cv2.FileStorage``, so the
 file is exactly what OpenCV's own samples produce):
 
@@ -278,15 +281,21 @@ def read_opencv_yaml(path):
 
 
 def read_calibration(path, method: str = "imported"):
-    """A :class:`~omnibench.methods.base.Calibration` from an OpenCV YAML or a Kalibr camchain.
+    """A :class:`~omnibench.methods.base.Calibration` from an OpenCV YAML, a Kalibr camchain or an OCamCalib file.
 
     The format is recognised from the content: a camchain has a ``cam0:``
-    entry; anything else is read with ``cv2.FileStorage``.
+    entry; OCamCalib's ``calib_results.txt`` starts with its direct-polynomial
+    comment (:mod:`omnibench.interop.ocamcalib_file`); anything else is read
+    with ``cv2.FileStorage``.
     """
     from omnibench.methods.base import Calibration
 
+    from .ocamcalib_file import looks_like_calib_results, read_calib_results_calibration
+
     path = Path(path)
     text = path.read_text(errors="replace") if path.is_file() else ""
+    if looks_like_calib_results(text):
+        return read_calib_results_calibration(path, method=method)
     if any(line.startswith("cam0:") for line in text.splitlines()):
         model, params, size = read_camchain(path)
         poses, fmt = {}, "kalibr-camchain"

@@ -6,7 +6,6 @@
 from __future__ import annotations
 
 import json
-import re
 import sys
 from pathlib import Path
 
@@ -20,8 +19,11 @@ def _cmd_ingest(args) -> int:
     path = ingest(args.folder, args.board, args.square_mm * 1e-3, args.out, corners=args.corners,
                   detect=not args.no_detect, q_obs_source=args.q_obs, camera=args.camera,
                   copy_images=args.copy_images, log=say)
-    s = json.loads(path.read_text())["ingest"]["detection"]
+    block = json.loads(path.read_text())["ingest"]
+    s, skipped = block["detection"], block.get("skipped_images") or []
     line = f"wrote {path}: {s['images']} images"
+    if skipped:
+        line += f" ({len(skipped)} unreadable skipped: {', '.join(x['image'] for x in skipped)})"
     if s["detected"] is not None:
         line += f", omnibench detected the board in {s['detected']} ({100 * s['detected_fraction']:.0f} %)"
     if s["rms_to_toolbox_px"] is not None:
@@ -46,59 +48,34 @@ def _cmd_export(args) -> int:
     return 0
 
 
-def _safe(s) -> str:
-    return re.sub(r"[^A-Za-z0-9_.-]+", "-", str(s)).strip("-") or "x"
+def _shorten(text: str, limit: int = 200) -> str:
+    text = " ".join(str(text).split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
-def export_calibrations(results_dir, out) -> list[Path]:
-    """An OpenCV YAML and, where Kalibr knows the model, a camchain for every ``ok`` row of a results table."""
-    import pandas as pd
+def export_calibrations(results_dir, out):
+    """See :func:`omnibench.interop.export_calibrations.export_calibrations` (kept here for callers)."""
+    from .export_calibrations import export_calibrations as export
 
-    from omnibench.methods.base import Calibration
-
-    from .calibio import KALIBR_MODELS, OPENCV_MODELS, write_camchain, write_opencv_yaml
-
-    results_dir, out = Path(results_dir), Path(out)
-    table = results_dir / "results.parquet"
-    if not table.is_file():
-        raise ConfigError(f"{results_dir}: no results.parquet")
-    df = pd.read_parquet(table)
-    if "status" not in df or "params" not in df:
-        raise ConfigError(f"{table}: no status/params columns")
-    out.mkdir(parents=True, exist_ok=True)
-    written = []
-    for _, row in df[df["status"] == "ok"].iterrows():
-        cal = Calibration(method=row["method"], model=row["model"], params=json.loads(row["params"]))
-        size = None
-        if "image_w" in row and "image_h" in row and row["image_w"] == row["image_w"]:  # not NaN
-            size = (int(row["image_w"]), int(row["image_h"]))
-        else:
-            ds_json = results_dir / "datasets" / f"{row['rig']}-rep{int(row.get('repetition', 0))}" / "dataset.json"
-            if ds_json.is_file():
-                size = json.loads(ds_json.read_text()).get("image_size")
-        stem = "__".join(_safe(row[k]) for k in ("rig", "obs_mode", "method")) + f"__rep{int(row.get('repetition', 0))}"
-        if "sigma_px" in row and row["sigma_px"]:
-            stem += f"__sigma{row['sigma_px']:g}"
-        if "split" in row and row["split"] not in ("main", None):
-            stem += f"__{_safe(row['split'])}{int(row.get('cv_train_views', 0))}-{int(row.get('cv_subset', 0))}"
-        if cal.model in OPENCV_MODELS:
-            written.append(write_opencv_yaml(cal, out / f"{stem}.opencv.yaml", size))
-        if cal.model in KALIBR_MODELS and size is not None:
-            try:
-                written.append(write_camchain(cal, out / f"{stem}.camchain.yaml", size))
-            except ConfigError:  # a parameter Kalibr lacks (skew, k3) is not zero
-                pass
-    return written
+    return export(results_dir, out)
 
 
 def _cmd_export_calibrations(args) -> int:
-    written = export_calibrations(args.results, args.out)
-    print(f"wrote {len(written)} files to {args.out}")
+    report = export_calibrations(args.results, args.out)
+    for r in report.skipped:
+        print(f"skipped {r.stem}: {_shorten(r.reason)}", file=sys.stderr)
+    for r in report.partial:
+        print(f"{r.stem}: wrote {' '.join(r.files)}; not written: {_shorten('; '.join(r.refusals))}",
+              file=sys.stderr)
+    n_rows, n_skipped = len(report.rows), len(report.skipped)
+    print(f"wrote {len(report.written)} files for {n_rows - n_skipped} of {n_rows} rows to {report.out}; "
+          f"skipped {n_skipped} rows (listed above with the reason, and in {report.index})")
     return 0
 
 
 def _cmd_convert(args) -> int:
     from .calibio import read_calibration, write_camchain, write_opencv_yaml
+    from .ocamcalib_file import write_calib_results
 
     cal = read_calibration(args.input)
     size = cal.info.get("image_size")
@@ -106,8 +83,10 @@ def _cmd_convert(args) -> int:
         path = write_opencv_yaml(cal, args.out, size)
     else:
         if size is None:
-            raise ConfigError(f"{args.input}: no image size, which a camchain needs (resolution)")
-        path = write_camchain(cal, args.out, size)
+            what = "a camchain needs (resolution)" if args.to == "kalibr" else "calib_results.txt needs"
+            raise ConfigError(f"{args.input}: no image size, which {what}")
+        writer = write_camchain if args.to == "kalibr" else write_calib_results
+        path = writer(cal, args.out, size)
     print(f"wrote {path} ({cal.model})")
     return 0
 
@@ -119,7 +98,9 @@ def add_parsers(sub) -> None:
         "(FOLDER or FOLDER/images): the board's target points, one view per image (referenced by relative "
         "path), and observed corners q_obs from omnibench's detector or from a toolbox corner file. With "
         "both, dataset.json's \"ingest\" block records the detection rate and the RMS distance between "
-        "omnibench's corners and the toolbox's.")
+        "omnibench's corners and the toolbox's. An unreadable image is skipped (named on stderr and in "
+        "\"ingest\".\"skipped_images\"); with detected corners, a board found in no image is an error (exit 2) "
+        "and in under 20 % of them a warning, both trying --board (COLS-1)x(ROWS-1) in case squares were counted.")
     r.add_argument("folder", help="folder of images (or holding an images/ folder)")
     r.add_argument("--board", required=True, metavar="COLSxROWS",
                    help="inner corners of the chessboard, as OpenCV counts them (a board of 9 x 7 squares "
@@ -149,20 +130,25 @@ def add_parsers(sub) -> None:
     r.set_defaults(func=_cmd_export)
 
     r = sub.add_parser(
-        "export-calibrations", help="write every calibration of a results folder as OpenCV YAML / Kalibr camchain",
+        "export-calibrations",
+        help="write every calibration of a results folder as OpenCV YAML / Kalibr camchain / OCamCalib file",
         description="For each ok row of RESULTS/results.parquet: <rig>__<mode>__<method>__rep<k>.opencv.yaml "
-        "(models OpenCV has: omnidir, fisheye, pinhole) and .camchain.yaml (models Kalibr knows: omni, ds, eucm, "
-        "pinhole-equi, pinhole-radtan, pinhole-fov).")
+        "(models OpenCV has: omnidir, fisheye, pinhole), .camchain.yaml (models Kalibr knows: omni, ds, eucm, "
+        "pinhole-equi, pinhole-radtan, pinhole-fov) and .calib_results.txt (OCamCalib: scaramuzza). Rows with "
+        "no file (not ok, a model no format holds, refused) are listed on stderr with the reason; OUT/index.csv "
+        "lists every row, its files and why it was skipped.")
     r.add_argument("results", help="folder holding results.parquet")
     r.add_argument("--out", required=True, help="output folder")
     r.set_defaults(func=_cmd_export_calibrations)
 
     r = sub.add_parser(
-        "convert-calibration", help="convert a calibration between OpenCV FileStorage YAML and Kalibr camchain",
-        description="Read an OpenCV FileStorage YAML (omnidir or fisheye keys) or a Kalibr camchain and write "
-        "the other format.")
+        "convert-calibration",
+        help="convert a calibration between OpenCV FileStorage YAML, Kalibr camchain and OCamCalib's file",
+        description="Read an OpenCV FileStorage YAML (omnidir, fisheye or pinhole keys), a Kalibr camchain or "
+        "OCamCalib's calib_results.txt (scaramuzza, d = e = 0) and write it in the format --to names, where "
+        "that format holds the model (ocamcalib: scaramuzza only).")
     r.add_argument("input", help="calibration file (format recognised from the content)")
-    r.add_argument("--to", required=True, choices=("opencv", "kalibr"))
+    r.add_argument("--to", required=True, choices=("opencv", "kalibr", "ocamcalib"))
     r.add_argument("--out", required=True, help="file to write")
     r.set_defaults(func=_cmd_convert)
 

@@ -19,7 +19,16 @@ point into ``../shared/real`` instead of copying the images) and ``q_obs``:
 ``dataset.json`` also gets an ``ingest`` block: the inputs, the versions, and
 the detection summary (fraction of images detected, RMS distance to the
 toolbox corners over all matched corners, its median and the share within
-1 px, and how many toolbox corners fail omnibench's X-junction check).
+1 px, and how many toolbox corners fail omnibench's X-junction check),
+``skipped_images`` (each image that cannot be read, with why: it is left out,
+the others are kept; also said on stderr) and ``warnings``.
+
+A wrong ``--board`` (counted in squares instead of inner corners) finds no
+board: with ``q_obs`` from the detector, a board found in no image is an error
+and in under :data:`MIN_DETECTED_FRACTION` of them a warning; both say that
+``COLSxROWS`` counts inner corners and try ``(COLS - 1) x (ROWS - 1)`` on up to
+:data:`BOARD_HINT_TRIES` of the images without a board, naming it when it is
+found. Nothing is written when ingest fails.
 
 Toolbox corner files (``corners.json`` as in ``../shared/real``): per view
 ``pixels_xy_matlab_1based`` (MATLAB 1-based, so 1 is subtracted for OpenCV's
@@ -38,6 +47,8 @@ from __future__ import annotations
 import json
 import os
 import re
+import sys
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -47,6 +58,13 @@ from omnibench.dataset import SCHEMA
 from omnibench.errors import ConfigError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
+#: with q_obs from the detector, a board found in fewer images than this share is a warning (none: an error)
+MIN_DETECTED_FRACTION = 0.2
+#: how many images without a board are tried with (cols - 1) x (rows - 1) inner corners
+BOARD_HINT_TRIES = 5
+_SIGNATURES = {".png": ("PNG", (b"\x89PNG\r\n\x1a\n",)), ".jpg": ("JPEG", (b"\xff\xd8\xff",)),
+               ".jpeg": ("JPEG", (b"\xff\xd8\xff",)), ".bmp": ("BMP", (b"BM",)),
+               ".tif": ("TIFF", (b"II*\x00", b"MM\x00*")), ".tiff": ("TIFF", (b"II*\x00", b"MM\x00*"))}
 
 
 def parse_board(text: str) -> tuple[int, int]:
@@ -183,23 +201,63 @@ def _q_json(q):
     return [None if not np.all(np.isfinite(p)) else [round(float(p[0]), 6), round(float(p[1]), 6)] for p in q]
 
 
-def ingest(folder, board, square_m: float, out, *, corners=None, detect: bool = True,
-           q_obs_source: str | None = None, camera: str | None = None, copy_images: bool = False,
-           log=None) -> Path:
-    """Write an ``omnibench.dataset/1`` folder of real images at ``out``; returns ``out/dataset.json``.
+def _warn_stderr(message: str) -> None:
+    print(f"omnibench: warning: {message}", file=sys.stderr, flush=True)
 
-    board: ``(cols, rows)`` inner corners or ``"COLSxROWS"``; square_m: the
-    square side in metres; corners: a toolbox corner file (optional);
-    detect: run omnibench's detector on every image; q_obs_source:
-    ``"toolbox"`` or ``"detected"`` (default: toolbox when a corner file is
-    given); copy_images: copy the images into ``out/images`` instead of
-    referencing them by relative path.
-    """
+
+def _signature_note(suffix: str, head: bytes) -> str:
+    kind, signatures = _SIGNATURES.get(suffix.lower(), ("", ()))
+    if signatures and not head.startswith(signatures):
+        return f"; it does not start with the {kind} signature"
+    return ""
+
+
+def read_gray(path) -> tuple[np.ndarray | None, str]:
+    """An image as 8-bit grey ``(H, W)``, or ``(None, why it cannot be read)``."""
     import cv2
 
-    from .detect import ATTEMPTS, detect_real, non_xjunctions
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(16)
+        n_bytes = path.stat().st_size
+    except OSError as e:
+        return None, f"cannot read it: {e.strerror}"
+    if n_bytes == 0:
+        return None, "empty file"
+    gray = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if gray is None:
+        return None, f"OpenCV cannot decode it as an image ({n_bytes} bytes{_signature_note(path.suffix, head)})"
+    return gray, ""
 
-    say = log or (lambda msg: None)
+
+@dataclass
+class _Settings:
+    """What every view of one ingest needs (see :func:`ingest`)."""
+
+    cols: int
+    rows: int
+    square_m: float
+    source: str
+    detect: bool
+    attempts: tuple
+    toolbox: dict
+
+
+@dataclass
+class _Tally:
+    """Counts and corner distances over the views, for the ``detection`` summary."""
+
+    detected: int = 0
+    toolbox_views: int = 0
+    toolbox_detected: int = 0
+    xcheck_fail: int = 0
+    xcheck_total: int = 0
+    distances: list = field(default_factory=list)
+    not_detected: list = field(default_factory=list)  # image paths
+
+
+def _check_options(board, square_m, corners, detect, q_obs_source) -> tuple[int, int, float, str]:
     cols, rows = parse_board(board) if isinstance(board, str) else (int(board[0]), int(board[1]))
     square_m = float(square_m)
     if not square_m > 0:
@@ -211,111 +269,213 @@ def ingest(folder, board, square_m: float, out, *, corners=None, detect: bool = 
         raise ConfigError("q_obs from the toolbox needs a corner file (--corners)")
     if source == "detected" and not detect:
         raise ConfigError("q_obs from omnibench's detector needs detection (drop --no-detect)")
-    image_dir, images = list_images(folder)
-    toolbox, toolbox_info = (read_toolbox_corners(corners, cols, rows, square_m) if corners else ({}, {}))
-    unknown = sorted(set(toolbox) - {p.name for p in images})
-    if unknown:
-        raise ConfigError(f"{corners}: views for images not in {image_dir}: {', '.join(unknown[:5])}")
+    return cols, rows, square_m, source
 
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    if copy_images:
-        (out / "images").mkdir(exist_ok=True)
-    size, views, all_d = None, [], []
-    n_detected = n_both = n_both_detected = xcheck_fail = xcheck_total = 0
-    for k, path in enumerate(images):
-        gray = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-        if gray is None:
-            raise ConfigError(f"{path}: unreadable image")
-        h, w = gray.shape
-        if size is None:
-            size = (w, h)
-        elif size != (w, h):
-            raise ConfigError(f"{path}: {w}x{h}, the first image is {size[0]}x{size[1]} (one camera per dataset)")
-        if copy_images:
-            rel = f"images/{k:04d}{path.suffix.lower()}"
-            (out / rel).write_bytes(path.read_bytes())
-        else:
-            rel = os.path.relpath(path.resolve(), out.resolve())
-        view = {"image": Path(rel).as_posix(), "source_image": path.name}
-        q_tb = toolbox.get(path.name)
-        q_det = None
+
+def _detect_view(gray, path, q_tb, s: _Settings, tally: _Tally, say) -> tuple[dict, np.ndarray | None]:
+    """omnibench's detection on one image: the view's ``detection`` block and its corners (or None)."""
+    from .detect import detect_real
+
+    det = detect_real(gray, (s.cols, s.rows), s.attempts)
+    info = {"ok": det.ok, "attempt": det.attempt, "tried": det.tried}
+    q_det = None
+    if det.ok:
+        tally.detected += 1
+        q_det, info["corners"] = det.corners, det.n_seen
         if q_tb is not None:
-            xcheck_fail += int(non_xjunctions(gray, q_tb, cols, rows).sum())
-            xcheck_total += int(np.all(np.isfinite(q_tb), axis=1).sum())
-        if detect:
-            det = detect_real(gray, (cols, rows))
-            info = {"ok": det.ok, "attempt": det.attempt, "tried": det.tried}
-            if det.ok:
-                n_detected += 1
-                q_det = det.corners
-                info["corners"] = det.n_seen
-                if q_tb is not None:
-                    q_det, info["relabelling"] = align_to(q_tb, q_det, cols, rows)
-                    d = corner_distances(q_det, q_tb)
-                    all_d.append(d)
-                    info["rms_to_toolbox_px"] = float(np.sqrt(np.mean(d ** 2))) if len(d) else None
-                    info["max_to_toolbox_px"] = float(d.max()) if len(d) else None
-            if q_tb is not None:
-                n_both += 1
-                n_both_detected += int(det.ok)
-            view["detection"] = info
-            say(f"{path.name}: " + (f"{det.n_seen} corners ({det.attempt})" if det.ok else "not detected")
-                + (f", {info['rms_to_toolbox_px']:.3f} px RMS to the toolbox" if info.get("rms_to_toolbox_px")
-                   is not None else ""))
-        q_obs = q_tb if source == "toolbox" else q_det
-        if q_obs is not None:
-            view["q_obs"] = _q_json(q_obs)
-        if q_tb is not None:
-            view["q_toolbox"] = _q_json(q_tb)
-        if q_det is not None:
-            view["q_detected"] = _q_json(q_det)
-        views.append(view)
+            q_det, info["relabelling"] = align_to(q_tb, q_det, s.cols, s.rows)
+            d = corner_distances(q_det, q_tb)
+            tally.distances.append(d)
+            info["rms_to_toolbox_px"] = float(np.sqrt(np.mean(d ** 2))) if len(d) else None
+            info["max_to_toolbox_px"] = float(d.max()) if len(d) else None
+    else:
+        tally.not_detected.append(path)
+    if q_tb is not None:
+        tally.toolbox_views += 1
+        tally.toolbox_detected += int(det.ok)
+    rms = info.get("rms_to_toolbox_px")
+    say(f"{path.name}: " + (f"{det.n_seen} corners ({det.attempt})" if det.ok else "not detected")
+        + (f", {rms:.3f} px RMS to the toolbox" if rms is not None else ""))
+    return info, q_det
 
-    def rel_or_abs(p):
-        try:
-            return Path(os.path.relpath(Path(p).resolve(), out.resolve())).as_posix()
-        except ValueError:  # another drive
-            return str(Path(p).resolve())
 
-    d = np.concatenate(all_d) if all_d else np.zeros(0)
-    summary = {
-        "images": len(images),
-        "detected": n_detected if detect else None,
-        "detected_fraction": (n_detected / len(images)) if detect else None,
-        "toolbox_views": len(toolbox),
-        "toolbox_views_detected": n_both_detected if detect and toolbox else None,
+def _view(gray, path, rel: str, s: _Settings, tally: _Tally, say) -> dict:
+    """One view of the dataset: image path, and q_obs / q_toolbox / q_detected / detection where they exist."""
+    from .detect import non_xjunctions
+
+    view = {"image": rel, "source_image": path.name}
+    q_tb, q_det = s.toolbox.get(path.name), None
+    if q_tb is not None:
+        tally.xcheck_fail += int(non_xjunctions(gray, q_tb, s.cols, s.rows).sum())
+        tally.xcheck_total += int(np.all(np.isfinite(q_tb), axis=1).sum())
+    if s.detect:
+        view["detection"], q_det = _detect_view(gray, path, q_tb, s, tally, say)
+    q_obs = q_tb if s.source == "toolbox" else q_det
+    for key, q in (("q_obs", q_obs), ("q_toolbox", q_tb), ("q_detected", q_det)):
+        if q is not None:
+            view[key] = _q_json(q)
+    return view
+
+
+def _board_hint(paths, cols: int, rows: int, attempts) -> str:
+    """Whether the board is found as ``(cols - 1) x (rows - 1)`` inner corners in a few images (one line)."""
+    from .detect import detect_real
+
+    alt_cols, alt_rows = cols - 1, rows - 1
+    if min(alt_cols, alt_rows) < 2 or not paths:
+        return ""
+    tried = paths[:BOARD_HINT_TRIES]
+    found = sum(detect_real(read_gray(p)[0], (alt_cols, alt_rows), attempts).ok for p in tried)
+    alt = f"--board {alt_cols}x{alt_rows}"
+    if found:
+        return f"found with {alt} in {found} of {len(tried)} tried images: did you count squares?"
+    return f"not found with {alt} either ({len(tried)} images tried)"
+
+
+def _check_board_found(n_images: int, image_dir, s: _Settings, tally: _Tally, warnings: list) -> None:
+    """Raise when the detector found the board in no image; warn when in under MIN_DETECTED_FRACTION."""
+    if not s.detect or tally.detected >= MIN_DETECTED_FRACTION * n_images:
+        return
+    if s.source == "toolbox":  # the toolbox grid already matched --board: the detector is what failed
+        warnings.append(f"omnibench's detector found the board in {tally.detected} of {n_images} images "
+                        "(q_obs comes from the toolbox corners)")
+        return
+    counts = (f"--board COLSxROWS counts inner corners, the squares minus one along each side (a board of "
+              f"{s.cols} x {s.rows} squares is --board {s.cols - 1}x{s.rows - 1})")
+    hint = _board_hint(tally.not_detected, s.cols, s.rows, s.attempts)
+    if tally.detected == 0:
+        raise ConfigError(f"no {s.cols}x{s.rows} chessboard found in any of the {n_images} images of {image_dir}; "
+                          f"{counts}" + (f"; {hint}" if hint else ""))
+    warnings.append(f"the {s.cols}x{s.rows} chessboard was found in only {tally.detected} of {n_images} images "
+                    f"({100 * tally.detected / n_images:.0f} %); {counts}" + (f"; {hint}" if hint else ""))
+
+
+def _summary(n_images: int, n_unreadable: int, s: _Settings, tally: _Tally) -> dict:
+    d = np.concatenate(tally.distances) if tally.distances else np.zeros(0)
+    return {
+        "images": n_images,
+        "unreadable_images": n_unreadable,
+        "detected": tally.detected if s.detect else None,
+        "detected_fraction": (tally.detected / n_images) if s.detect else None,
+        "toolbox_views": len(s.toolbox),
+        "toolbox_views_detected": tally.toolbox_detected if s.detect and s.toolbox else None,
         "corners_compared": int(len(d)),
         "rms_to_toolbox_px": float(np.sqrt(np.mean(d ** 2))) if len(d) else None,
         "median_to_toolbox_px": float(np.median(d)) if len(d) else None,
         "within_1px_fraction": float(np.mean(d <= 1.0)) if len(d) else None,
-        "toolbox_corners_not_xjunctions": f"{xcheck_fail} of {xcheck_total}" if toolbox else None,
+        "toolbox_corners_not_xjunctions": f"{tally.xcheck_fail} of {tally.xcheck_total}" if s.toolbox else None,
     }
-    doc = {
-        "schema": SCHEMA,
-        "real": True,
-        "rig": {"kind": "real", "camera": camera or toolbox_info.get("camera", "unknown")},
-        "central": None,
-        "image_size": [int(size[0]), int(size[1])],
-        "target": {"kind": "chessboard", "inner_corners": [cols, rows], "square_m": square_m,
-                   "points": target_points(cols, rows, square_m).tolist()},
-        "views": views,
-        "ingest": {
-            "folder": rel_or_abs(image_dir),
-            "corners_file": rel_or_abs(corners) if corners else None,
-            "toolbox": toolbox_info or None,
-            "q_obs": source,
-            "detector": [a.name for a in ATTEMPTS] if detect else None,
-            "omnibench_version": __version__,
-            "opencv_version": cv2.__version__,
-            "detection": summary,
-        },
-    }
+
+
+def _rel_or_abs(p, out: Path) -> str:
+    try:
+        return Path(os.path.relpath(Path(p).resolve(), out.resolve())).as_posix()
+    except ValueError:  # another drive
+        return str(Path(p).resolve())
+
+
+def _write_dataset(out: Path, doc: dict, copies: list[tuple[Path, str]]) -> Path:
+    out.mkdir(parents=True, exist_ok=True)
+    for src, rel in copies:
+        (out / rel).parent.mkdir(parents=True, exist_ok=True)
+        (out / rel).write_bytes(src.read_bytes())
     tmp = out / "dataset.json.tmp"
     tmp.write_text(dumps_compact(doc))
     os.replace(tmp, out / "dataset.json")
     return out / "dataset.json"
 
 
-__all__ = ["align_to", "grid_symmetries", "ingest", "list_images", "parse_board", "read_toolbox_corners",
-           "target_points"]
+def _read_views(images, out: Path, s: _Settings, copy_images: bool, say, warn):
+    """Every readable image as a view; returns ``(views, image size, tally, skipped, copies)``."""
+    size, views, tally, skipped, copies = None, [], _Tally(), [], []
+    for path in images:
+        gray, why = read_gray(path)
+        if gray is None:
+            skipped.append({"image": path.name, "reason": why})
+            warn(f"skipped {path.name}: {why}")
+            continue
+        h, w = gray.shape
+        if size is None:
+            size = (w, h)
+        elif size != (w, h):
+            raise ConfigError(f"{path}: {w}x{h}, the first image is {size[0]}x{size[1]} (one camera per dataset)")
+        rel = f"images/{len(views):04d}{path.suffix.lower()}" if copy_images else _rel_or_abs(path, out)
+        if copy_images:
+            copies.append((path, rel))
+        views.append(_view(gray, path, rel, s, tally, say))
+    return views, size, tally, skipped, copies
+
+
+def ingest(folder, board, square_m: float, out, *, corners=None, detect: bool = True,
+           q_obs_source: str | None = None, camera: str | None = None, copy_images: bool = False,
+           log=None, warn=None, attempts=None) -> Path:
+    """Write an ``omnibench.dataset/1`` folder of real images at ``out``; returns ``out/dataset.json``.
+
+    board: ``(cols, rows)`` inner corners or ``"COLSxROWS"``; square_m: the
+    square side in metres; corners: a toolbox corner file (optional);
+    detect: run omnibench's detector on every image; q_obs_source:
+    ``"toolbox"`` or ``"detected"`` (default: toolbox when a corner file is
+    given); copy_images: copy the images into ``out/images`` instead of
+    referencing them by relative path; log: per-image lines; warn: skipped
+    images and board warnings (default: stderr); attempts: the detector's
+    attempts (default :data:`omnibench.interop.detect.ATTEMPTS`).
+
+    An unreadable image is skipped (``ingest.skipped_images``: name and
+    reason). With q_obs from the detector, no board in any image is a
+    ConfigError (which says that ``--board`` counts inner corners and whether
+    ``(cols - 1) x (rows - 1)`` finds it); a board in under
+    :data:`MIN_DETECTED_FRACTION` of the images is a warning
+    (``ingest.warnings``). Nothing is written when it fails.
+    """
+    from . import detect as detector
+
+    cols, rows, square_m, source = _check_options(board, square_m, corners, detect, q_obs_source)
+    image_dir, images = list_images(folder)
+    toolbox, toolbox_info = (read_toolbox_corners(corners, cols, rows, square_m) if corners else ({}, {}))
+    unknown = sorted(set(toolbox) - {p.name for p in images})
+    if unknown:
+        raise ConfigError(f"{corners}: views for images not in {image_dir}: {', '.join(unknown[:5])}")
+    s = _Settings(cols, rows, square_m, source, detect, tuple(attempts or detector.ATTEMPTS), toolbox)
+    out, warn = Path(out), warn or _warn_stderr
+    views, size, tally, skipped, copies = _read_views(images, out, s, copy_images, log or (lambda m: None), warn)
+    if not views:
+        raise ConfigError(f"{image_dir}: none of its {len(images)} images could be read "
+                          f"({skipped[0]['image']}: {skipped[0]['reason']})")
+    warnings: list[str] = []
+    _check_board_found(len(views), image_dir, s, tally, warnings)
+    for w in warnings:
+        warn(w)
+    inputs = {"folder": _rel_or_abs(image_dir, out), "corners_file": _rel_or_abs(corners, out) if corners else None,
+              "toolbox": toolbox_info or None}
+    doc = _dataset_doc(views, size, camera or toolbox_info.get("camera", "unknown"), s, inputs,
+                       _summary(len(views), len(skipped), s, tally), skipped, warnings)
+    return _write_dataset(out, doc, copies)
+
+
+def _dataset_doc(views, size, camera: str, s: _Settings, inputs: dict, summary: dict, skipped, warnings) -> dict:
+    import cv2
+
+    return {
+        "schema": SCHEMA,
+        "real": True,
+        "rig": {"kind": "real", "camera": camera},
+        "central": None,
+        "image_size": [int(size[0]), int(size[1])],
+        "target": {"kind": "chessboard", "inner_corners": [s.cols, s.rows], "square_m": s.square_m,
+                   "points": target_points(s.cols, s.rows, s.square_m).tolist()},
+        "views": views,
+        "ingest": {
+            **inputs,
+            "q_obs": s.source,
+            "detector": [a.name for a in s.attempts] if s.detect else None,
+            "omnibench_version": __version__,
+            "opencv_version": cv2.__version__,
+            "detection": summary,
+            "skipped_images": skipped,
+            "warnings": warnings,
+        },
+    }
+
+
+__all__ = ["BOARD_HINT_TRIES", "MIN_DETECTED_FRACTION", "align_to", "grid_symmetries", "ingest", "list_images",
+           "parse_board", "read_gray", "read_toolbox_corners", "target_points"]

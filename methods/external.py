@@ -5,7 +5,7 @@ The command gets the training observations as a corners-only dataset folder
 with ``q_obs``, ``corners.csv``, Kalibr's ``target.yaml``, a toolbox-style
 ``corners.json``; no images, since a method sees observations only) and
 writes, into its output folder, one calibration file: an OpenCV FileStorage
-YAML (omnidir or fisheye keys) or a Kalibr camchain (read by
+YAML (omnidir or fisheye keys), a Kalibr camchain or an OCamCalib calib_results.txt (read by
 :func:`omnibench.interop.calibio.read_calibration`).
 
 Placeholders in ``command`` (substituted shell-quoted): ``{input}`` (the
@@ -59,7 +59,7 @@ from .common import training_rmse
 
 DEFAULT_COMMAND = "{python} -m omnibench.interop.example_calibrator {input} {output}"
 TABLE_FIELDS = ("name", "kind", "command", "model", "timeout_s", "output", "keep_dir")
-CALIBRATION_FILES = ("calibration.yaml", "camchain.yaml", "calibration.yml", "camchain.yml")
+CALIBRATION_FILES = ("calibration.yaml", "camchain.yaml", "calibration.yml", "camchain.yml", "calib_results.txt")
 _STDERR_LINES = 6
 _PR_SET_PDEATHSIG = 1
 
@@ -185,7 +185,7 @@ class ExternalMethod:
         for name in CALIBRATION_FILES:
             if (folder_out / name).is_file():
                 return folder_out / name
-        found = sorted(p.name for p in folder_out.iterdir() if p.suffix in (".yaml", ".yml", ".xml"))
+        found = sorted(p.name for p in folder_out.iterdir() if p.suffix in (".yaml", ".yml", ".xml", ".txt"))
         if len(found) == 1:
             return folder_out / found[0]
         raise CalibrationFailed(f"{self.name}: the command wrote no calibration file (expected one of "

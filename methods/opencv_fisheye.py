@@ -17,8 +17,10 @@ Facts about cv2.fisheye (OpenCV 5.1) that shape this adapter:
   below ``FALLBACK_PX``, the two stages from ``f0`` = 1, 0.7, 0.5, 0.35 times
   the default; the lowest RMSE is kept and ``info["strategy"]`` and
   ``info["attempts"]`` say what was tried.
-- The result is checked through our own Kannala-Brandt model (which follows
-  rays past 90 degrees): an RMSE above ``ABSURD_PX`` is a failure.
+- The result is scored through our own Kannala-Brandt model (which follows
+  rays past 90 degrees); whether it is usable at all is the runner's sanity
+  gate's call (``bench/evaluate.py``), the same for every method, with the
+  corners past 90 degrees named in ``info["gate_note"]``.
 """
 
 from __future__ import annotations
@@ -63,7 +65,6 @@ class OpenCVFisheye:
     FALLBACK_PX = 1.0
     # stage-one starts, as fractions of OpenCV's default f = max(W, H) / 2
     STAGE1_F0_RATIOS = (1.0, 0.7, 0.5, 0.35)
-    ABSURD_PX = 100.0
 
     def _run(self, views, image_size, flags, K=None, D=None):
         object_points = [v.object_points.reshape(1, -1, 3).astype(np.float64) for v in views]
@@ -151,12 +152,10 @@ class OpenCVFisheye:
         best = min(ok, key=score)
         best.info["attempts"] = summary
         best.info["seconds"] = time.perf_counter() - t0
-        if not score(best) <= self.ABSURD_PX:
-            behind = best.info["corners_behind_image_plane"]
-            why = (f"; {behind} corners at z <= 0 under the estimated poses (cv2.fisheye projects x/z and "
-                   "cannot represent rays past 90 degrees)") if behind else ""
-            raise CalibrationFailed(f"{self.name}: no usable result, training RMSE over {self.ABSURD_PX:g} px "
-                                    f"or corners outside the model ({summary}){why}")
+        behind = best.info["corners_behind_image_plane"]
+        if behind:  # said with the runner's sanity gate, which judges every method's result alike
+            best.info["gate_note"] = (f"{behind} corners at z <= 0 under the estimated poses (cv2.fisheye projects "
+                                      f"x/z and cannot represent rays past 90 degrees); attempts: {summary}")
         return best
 
 

@@ -141,6 +141,11 @@ def observe(dataset: Dataset, mode: str, sigma_px: float = 0.0, seed: int = 0,
     """
     if mode not in MODES:
         raise ConfigError(f"unknown observation mode {mode!r}; valid: {', '.join(MODES)}")
+    if mode == "corners" and all(v.q_obs is None for v in dataset.views):
+        raise ConfigError(f"{dataset.root}: 'corners' mode reads the corners stored in the dataset (q_obs, e.g. "
+                          "from a toolbox's corner file given to `omnibench ingest --corners`), and this dataset "
+                          "stores none" + (": a rendered dataset is observed in 'points' or 'images' mode"
+                                           if not dataset.real else "; use 'images' to detect them"))
     rng = np.random.default_rng(seed)
     points = dataset.points
     target = dataset.target

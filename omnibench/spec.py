@@ -18,10 +18,24 @@ from .errors import ConfigError
 
 @dataclass(frozen=True)
 class Field:
+    """A declared field: default, doc, unit, allowed values; ``minimum``: the smallest allowed number
+    (``exclusive``: the value must be above it)."""
+
     default: Any
     doc: str
     unit: str = ""
     choices: tuple | None = None
+    minimum: float | None = None
+    exclusive: bool = False
+
+
+def _check_range(path: str, value: Any, f: Field, where: str) -> None:
+    if f.minimum is None or not isinstance(value, (int, float)) or isinstance(value, bool):
+        return
+    if value < f.minimum or (f.exclusive and value == f.minimum):
+        at = f"{where}: " if where else ""
+        need = f"above {f.minimum:g}" if f.exclusive else f"at least {f.minimum:g}"
+        raise ConfigError(f"{at}field {path!r} = {value!r} must be {need}" + (f" {f.unit}" if f.unit else ""), path)
 
 
 def _check_type(path: str, value: Any, default: Any, where: str) -> Any:
@@ -76,6 +90,7 @@ def fill_spec(fields: dict, table: dict, where: str = "", prefix: str = "") -> d
         value = _check_type(path, table[key], f.default, where) if key in table else f.default
         if isinstance(value, tuple):
             value = list(value)
+        _check_range(path, value, f, where)
         if f.choices is not None and value not in f.choices:
             raise ConfigError(
                 f"{at}field {path!r} = {value!r} is not one of: {', '.join(map(str, f.choices))}",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 import tempfile
 from pathlib import Path
@@ -9,7 +10,8 @@ from pathlib import Path
 import numpy as np
 
 from omnibench.conventions import transform_points
-from omnibench.dataset import _q_to_json, write_dataset
+from omnibench.dataset import SCHEMA, _q_to_json, write_dataset
+from omnibench.errors import ConfigError
 
 from .poses import PoseSampler
 from .realism import apply_realism, realism_spec, room_environment
@@ -48,18 +50,21 @@ def rim_ring_block(rig, image: str | None = None) -> dict | None:
 
 def render_dataset(rig, target: Chessboard, n_views: int, seed: int, out_dir, *,
                    spp: int = 16, images: bool = True, pose: dict | None = None,
-                   progress=None, realism: dict | None = None) -> Path:
+                   progress=None, realism: dict | None = None, force: bool = False) -> Path:
     """Sample ``n_views`` poses, render them (``images``), write ``out_dir``.
 
     ``realism``: a ``[render]`` table (:data:`~omnibench.renderers.realism.REALISM_FIELDS`:
     noise, blur, vignetting, gamma, bit depth, background), recorded in
     ``render.realism``; its random draws come from streams of their own, so
     the poses do not depend on it. The folder appears complete or not at
-    all: it is written beside its final place and renamed.
+    all: it is written beside its final place and renamed (into an existing
+    folder, see :func:`_check_output_folder`: omnibench never deletes what it
+    did not write).
     """
     import cv2
 
-    out_dir = Path(out_dir)
+    out_dir = Path(out_dir).resolve()
+    previous = _check_output_folder(out_dir, force)
     rng = np.random.default_rng(seed)
     sampler = PoseSampler(rig, target, pose)
     poses = sampler.sample(n_views, rng)
@@ -67,6 +72,7 @@ def render_dataset(rig, target: Chessboard, n_views: int, seed: int, out_dir, *,
     ring = rim_ring_block(rig)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=out_dir.name + ".", dir=out_dir.parent))
+    _umask_mode(tmp)  # mkdtemp makes it 0700: a dataset folder is as readable as any folder the user makes
     render_info = {"spp": spp, "seed": seed, "pose": sampler.spec, "images": images}
     look = realism_spec(realism)
     if realism is not None:
@@ -110,9 +116,72 @@ def render_dataset(rig, target: Chessboard, n_views: int, seed: int, out_dir, *,
             rim_ring=ring,
         )
         if out_dir.exists():
-            shutil.rmtree(out_dir)
-        tmp.rename(out_dir)
+            _replace_own_files(tmp, out_dir, previous)
+        else:
+            tmp.rename(out_dir)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return out_dir
+
+
+#: what a rendered dataset folder holds besides what its dataset.json lists
+OWN_FILES = ("dataset.json", _RING_IMAGE, "contact_sheet.png")
+
+
+def _umask_mode(path: Path) -> None:
+    mask = os.umask(0)
+    os.umask(mask)
+    os.chmod(path, 0o777 & ~mask)
+
+
+def _check_output_folder(out_dir: Path, force: bool) -> list[str] | None:
+    """The images of an earlier omnibench dataset in ``out_dir`` (to replace), None for a folder that is not one.
+
+    A missing or empty folder is fine; a folder holding an omnibench dataset
+    is rendered over, its own files only (the images its dataset.json lists,
+    dataset.json, ring.png, the contact sheet); any other non-empty folder is
+    refused unless ``force`` (then omnibench's files are added beside the
+    others and nothing is deleted).
+    """
+    import json
+
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ConfigError(f"{out_dir}: exists and is not a folder; choose another --out")
+    if not out_dir.exists() or not any(out_dir.iterdir()):
+        return None
+    meta = out_dir / "dataset.json"
+    try:
+        doc = json.loads(meta.read_text()) if meta.is_file() else None
+    except (OSError, ValueError):
+        doc = None
+    if isinstance(doc, dict) and doc.get("schema") == SCHEMA:
+        return [v["image"] for v in doc.get("views", []) if v.get("image")]
+    if force:
+        return None
+    raise ConfigError(f"{out_dir}: the folder is not empty and holds no omnibench dataset; omnibench will not "
+                      "write into it (choose an empty or new folder, or pass --force to add the dataset's "
+                      "files beside what is there; nothing is deleted)")
+
+
+def _replace_own_files(tmp: Path, out_dir: Path, previous: list[str] | None) -> None:
+    """Move the new dataset from ``tmp`` into ``out_dir``: the old dataset's files go, nothing else."""
+    for rel in previous or ():  # the earlier dataset's images (only those it listed)
+        p = out_dir / rel
+        if p.is_file() and p.resolve().is_relative_to(out_dir):
+            p.unlink()
+    old_images = out_dir / "images"
+    if old_images.is_dir() and not any(old_images.iterdir()):
+        old_images.rmdir()
+    for p in sorted(tmp.rglob("*")):
+        rel = p.relative_to(tmp)
+        if p.is_dir():
+            (out_dir / rel).mkdir(parents=True, exist_ok=True)
+        elif rel.name != "dataset.json":
+            os.replace(p, out_dir / rel)
+    if previous is not None:  # a ring image or contact sheet of the old dataset that the new one lacks
+        for name in OWN_FILES[1:]:
+            if not (tmp / name).exists() and (out_dir / name).is_file():
+                (out_dir / name).unlink()
+    os.replace(tmp / "dataset.json", out_dir / "dataset.json")  # last: the folder is the new dataset at once
+    shutil.rmtree(tmp, ignore_errors=True)

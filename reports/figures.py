@@ -1,7 +1,11 @@
 """Figures of a results table (PNG and PDF), from its columns only.
 
 Colours are fixed per method across every figure (:func:`method_colors`).
-Every axis says what it shows and its unit.
+Every axis says what it shows and its unit. The per-rig figures (ray-angle and
+projection-difference heat maps, held-out residuals) have one panel per method
+(its median run over the repetitions), in rows of at most :data:`PANELS_PER_ROW`,
+on one log colour scale or one arrow magnification per figure; each figure is
+drawn once, parsing only the JSON cells it draws.
 """
 
 from __future__ import annotations
@@ -11,8 +15,25 @@ import re
 from pathlib import Path
 
 import numpy as np
+from matplotlib.ticker import MaxNLocator
 
-from .tables import main_rows, obs_label
+from .tables import main_rows, obs_labels
+
+#: Panels per row of the per-rig figures: a wider figure shrinks every panel on the page.
+PANELS_PER_ROW = 4
+#: One panel's plot area [inches], 4:3 like most rigs' images (figures are saved at :data:`DPI`).
+PANEL_IN = (3.0, 2.25)
+#: The panel grid's margins [inches]: left (v ticks and label), right, bottom (u ticks and label), top
+#: (the figure's title and the first row's two-line panel titles), between columns, between rows
+#: (the panel titles); the colour bar's strip on the right.
+_MARGIN_IN = {"left": 0.65, "right": 0.2, "bottom": 0.5, "top": 0.8, "col": 0.3, "row": 0.45}
+_COLORBAR_IN = 1.0
+DPI = 110
+#: The arrow length [image px] of the median panel's 95th-percentile held-out residual.
+ARROW_PX = 30.0
+#: Axes titles at a fixed height: matplotlib's automatic placement measures every tick label of the axes.
+TITLE_Y = 1.0
+ONE_PANEL_PER_METHOD = "one panel per method: its run with the median held-out RMSE over the repetitions."
 
 
 def _plt():
@@ -39,11 +60,13 @@ def _slug(s: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", s).strip("_")
 
 
-def _save(fig, out_dir: Path, name: str) -> Path:
+def _save(fig, out_dir: Path, name: str, tight: bool = True) -> Path:
+    """PNG and PDF; ``tight=False`` for a figure laid out in inches (:func:`_panel_grid`): as drawn."""
     plt = _plt()
     png = out_dir / f"{name}.png"
-    fig.savefig(png, dpi=110, bbox_inches="tight")
-    fig.savefig(out_dir / f"{name}.pdf", bbox_inches="tight")
+    bbox = "tight" if tight else None
+    fig.savefig(png, dpi=DPI, bbox_inches=bbox)
+    fig.savefig(out_dir / f"{name}.pdf", bbox_inches=bbox)
     plt.close(fig)
     return png
 
@@ -51,7 +74,7 @@ def _save(fig, out_dir: Path, name: str) -> Path:
 def heldout_bars(df, out_dir: Path, colors) -> list[tuple[Path, str]]:
     plt = _plt()
     d = main_rows(df).copy()
-    d["obs"] = d.apply(obs_label, axis=1)
+    d["obs"] = obs_labels(d)
     ok = d[d["status"] == "ok"]
     if ok.empty:
         return []
@@ -63,7 +86,7 @@ def heldout_bars(df, out_dir: Path, colors) -> list[tuple[Path, str]]:
     nrow = -(-len(rigs) // ncol)
     fig, axes = plt.subplots(nrow, ncol, figsize=(4.8 * ncol, 3.8 * nrow), squeeze=False, sharey=True)
     width = 0.8 / max(len(methods), 1)
-    for ax, rig in zip(axes.flat, rigs):
+    for i, (ax, rig) in enumerate(zip(axes.flat, rigs)):
         g = ok[ok["rig"] == rig].groupby(["obs", "method"])["rmse_heldout_px"].mean()
         status = d[d["rig"] == rig].groupby(["obs", "method"])["status"].first()
         for mi, m in enumerate(methods):
@@ -75,16 +98,19 @@ def heldout_bars(df, out_dir: Path, colors) -> list[tuple[Path, str]]:
                     ax.text(xi, floor, st, rotation=90, ha="center", va="bottom", fontsize=7, color=colors[m])
         ax.set_yscale("log")
         ax.set_xticks(np.arange(len(obs_modes)), obs_modes, rotation=15, fontsize=8)
-        ax.set_title(rig, fontsize=9)
-        ax.set_xlabel("observations")
-        ax.set_ylabel("held-out RMSE [px]")
+        ax.set_title(rig, fontsize=9, y=TITLE_Y)
+        if i + ncol >= len(rigs):  # outer labels only: the panels share their axes
+            ax.set_xlabel("observations")
+        if i % ncol == 0:
+            ax.set_ylabel("held-out RMSE [px]")
         ax.grid(axis="y", alpha=0.3)
     for ax in list(axes.flat)[len(rigs):]:
         ax.set_visible(False)
     handles, labels = axes[0][0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=min(len(methods), 5), fontsize=8, frameon=False)
     fig.suptitle("held-out reprojection RMSE (intrinsics fixed, pose re-estimated)", fontsize=10)
-    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    legend_in, title_in = 0.1 + 0.17 * -(-len(methods) // 5), 0.2  # [inches] kept clear of the panels
+    fig.tight_layout(rect=(0, legend_in / (3.8 * nrow), 1, 1 - title_in / (3.8 * nrow)))
     return [(_save(fig, out_dir, "heldout_rmse"), "Held-out RMSE per rig, method and observation mode (log scale); "
              "runs without a bar are labelled with their status.")]
 
@@ -95,7 +121,7 @@ def crossval_curves(df, out_dir: Path, colors) -> list[tuple[Path, str]]:
         return []
     plt = _plt()
     cv = df[(df["split"] == "crossval") & (df["status"] == "ok")].copy()
-    cv["obs"] = cv.apply(obs_label, axis=1)
+    cv["obs"] = obs_labels(cv)
     out = []
     for (rig, obs), g in cv.groupby(["rig", "obs"], sort=False):
         has_xi = "p_xi" in g.columns and g["p_xi"].notna().any()
@@ -112,8 +138,8 @@ def crossval_curves(df, out_dir: Path, colors) -> list[tuple[Path, str]]:
                 x = gm.groupby("cv_train_views")["p_xi"].agg(["mean", "std"])
                 axes[2].errorbar(x.index.values, x["mean"], yerr=x["std"].fillna(0), color=colors[m], marker="o",
                                  ms=3, capsize=2, label=m)
-        axes[0].set_title("calibration images", fontsize=9)
-        axes[1].set_title("validation images", fontsize=9)
+        axes[0].set_title("calibration images", fontsize=9, y=TITLE_Y)
+        axes[1].set_title("validation images", fontsize=9, y=TITLE_Y)
         for ax in axes[:2]:
             ax.set_ylim(bottom=0.0)  # an RMSE is not negative: a std bar below 0 says "spread", not "< 0"
             ax.set_xlabel("number of calibration images")
@@ -122,11 +148,9 @@ def crossval_curves(df, out_dir: Path, colors) -> list[tuple[Path, str]]:
         if has_xi:
             axes[2].set_xlabel("number of calibration images")
             axes[2].set_ylabel("estimated xi (mean +- std)")
-            axes[2].set_title("xi", fontsize=9)
+            axes[2].set_title("xi", fontsize=9, y=TITLE_Y)
             axes[2].grid(alpha=0.3)
         axes[1].legend(fontsize=7)
-        from matplotlib.ticker import MaxNLocator
-
         for ax in axes:
             ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         fig.suptitle(f"cross-validation: {rig}, {obs}", fontsize=10)
@@ -154,7 +178,7 @@ def sweep_plots(df, out_dir: Path, colors) -> list[tuple[Path, str]]:
     plt = _plt()
     d = main_rows(df)
     d = d[(d["sweep"] != "") & (d["status"] == "ok")].copy()
-    d["obs"] = d.apply(obs_label, axis=1)
+    d["obs"] = obs_labels(d)
     d["x"] = d["sweep_value"].map(_sweep_x)
     out = []
     markers = "osD^v<>ph*"
@@ -180,7 +204,7 @@ def sweep_plots(df, out_dir: Path, colors) -> list[tuple[Path, str]]:
                               else "field of view [deg]" if field.endswith("fov_deg") else field)
                 ax.set_ylabel({"rmse_heldout_px": "held-out RMSE [px]",
                                "ray_angle_error_deg": "ray-angle error [deg]"}[metric])
-                ax.set_title(obs, fontsize=9)
+                ax.set_title(obs, fontsize=9, y=TITLE_Y)
                 ax.set_yscale("log")
                 ax.grid(alpha=0.3)
         by_label = {}
@@ -196,119 +220,217 @@ def sweep_plots(df, out_dir: Path, colors) -> list[tuple[Path, str]]:
     return out
 
 
-def _pick_obs(g):
-    labels = list(dict.fromkeys(g.apply(obs_label, axis=1)))
+def _pick_obs(labels) -> str:
+    """The observation mode a per-rig figure shows: images where there are any, else the first."""
+    labels = list(dict.fromkeys(labels))
     return "images" if "images" in labels else labels[0]
 
 
-def _pixel_map_rows(df, column: str):
-    """``(rig, obs, rows, maps)`` per rig: its successful main-split rows holding a per-pixel map in
-    ``column`` (JSON ``u``, ``v`` and values), of one observation mode (images where there are any)."""
+def _representatives(g):
+    """One row per method (first-seen order): its run with the median held-out RMSE.
+
+    A suite with repetitions has several runs per method and rig; a figure
+    shows one panel per method, whatever the number of repetitions.
+    """
+    keep = []
+    for _, gm in g.groupby("method", sort=False):
+        ranked = gm.sort_values("rmse_heldout_px", kind="stable", na_position="last")
+        keep.append(ranked.index[(len(ranked) - 1) // 2])
+    return g.loc[keep]
+
+
+def _panel_rows(df, column: str):
+    """``(rig, obs, rows)`` per rig: one successful main-split row per method (:func:`_representatives`)
+    holding ``column``, of one observation mode (images where there are any). Nothing is parsed here."""
     if column not in df.columns:
         return
     d = main_rows(df)
     d = d[(d["status"] == "ok") & d[column].notna()]
+    labels = obs_labels(d)
     for rig, g in d.groupby("rig", sort=False):
-        obs = _pick_obs(g)
-        g = g[g.apply(obs_label, axis=1) == obs]
-        if not g.empty:
-            yield rig, obs, g, [json.loads(s) for s in g[column]]
+        obs = _pick_obs(labels[g.index])
+        yield rig, obs, _representatives(g[labels[g.index] == obs])
 
 
-def _pixel_map_figure(g, maps, key: str, title_of, norm, cmap: str, ncol_max: int, panel: tuple, label: str,
-                      clip_low: bool = False):
-    """Image-shaped scatter panels, one per method, on one colour scale; the figure."""
+def _num(x) -> str:
+    """A panel title's number: 3 significant digits, "-" for none."""
+    return f"{x:.3g}" if x is not None and np.isfinite(x) else "-"
+
+
+def _load_json(text: str):
+    """One JSON cell (a per-pixel map, residual vectors): the figures parse each drawn cell once, here."""
+    return json.loads(text)
+
+
+def _panel_grid(n: int, colorbar: bool = False):
+    """``n`` image-shaped panels in rows of at most :data:`PANELS_PER_ROW`, placed in inches (a layout
+    engine would measure every tick label several times per figure); ``(fig, axes, ncol, colorbar axes)``."""
     plt = _plt()
-    n = len(g)
-    ncol = min(n, ncol_max)
+    ncol = min(n, PANELS_PER_ROW)
     nrow = -(-n // ncol)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(panel[0] * ncol, panel[1] * nrow), squeeze=False)
-    sc = None
-    for ax, (_, r), m in zip(axes.flat, g.iterrows(), maps):
-        vals = np.array(m[key], dtype=float)
-        sc = ax.scatter(m["u"], m["v"], c=np.clip(vals, norm.vmin, None) if clip_low else vals, s=4, marker="s",
-                        cmap=cmap, norm=norm)
-        ax.set_title(title_of(r), fontsize=8)
+    (pw, ph), m = PANEL_IN, _MARGIN_IN
+    bar = _COLORBAR_IN if colorbar else 0.0
+    width = m["left"] + ncol * pw + (ncol - 1) * m["col"] + m["right"] + bar
+    height = m["top"] + nrow * ph + (nrow - 1) * m["row"] + m["bottom"]
+    fig = plt.figure(figsize=(width, height))
+    axes = []
+    for i in range(n):
+        row, col = divmod(i, ncol)
+        left = m["left"] + col * (pw + m["col"])
+        bottom = height - m["top"] - (row + 1) * ph - row * m["row"]
+        axes.append(fig.add_axes((left / width, bottom / height, pw / width, ph / height)))
+    cax = None
+    if colorbar:
+        cax = fig.add_axes(((width - bar + 0.2) / width, m["bottom"] / height, 0.15 / width,
+                            (height - m["top"] - m["bottom"]) / height))
+    return fig, axes, ncol, cax
+
+
+def _image_size(row) -> tuple[float, float] | None:
+    w, h = row.get("image_w"), row.get("image_h")
+    return (float(w), float(h)) if w is not None and h is not None and np.isfinite([w, h]).all() else None
+
+
+def _frame_panels(axes, ncol: int, row) -> None:
+    """Every panel on the rig's whole image (v down); ticks and axis labels on the outer panels only (the
+    frames are the same), so that no label runs into a neighbour and no tick is built in vain."""
+    from matplotlib.ticker import NullLocator
+
+    n, size = len(axes), _image_size(row)
+    for i, ax in enumerate(axes):
+        if size:
+            ax.set_xlim(-0.5, size[0] - 0.5)
+            ax.set_ylim(size[1] - 0.5, -0.5)
+        elif not ax.yaxis_inverted():
+            ax.invert_yaxis()
         ax.set_aspect("equal")
-        ax.invert_yaxis()
-        ax.set_xlabel("u [px]")
-        ax.set_ylabel("v [px]")
-    for ax in list(axes.flat)[n:]:
-        ax.set_visible(False)
-    if sc is not None:
-        fig.colorbar(sc, ax=axes.ravel().tolist(), label=label)
+        ax.tick_params(labelsize=7)
+        outer = {"x": i + ncol >= n, "y": i % ncol == 0}
+        for name, axis in (("x", ax.xaxis), ("y", ax.yaxis)):
+            axis.set_major_locator(MaxNLocator(4) if outer[name] else NullLocator())
+        if outer["x"]:
+            ax.set_xlabel("u [px]", fontsize=8)
+        if outer["y"]:
+            ax.set_ylabel("v [px]", fontsize=8)
+
+
+def _grid_step(u, v) -> float:
+    steps = np.concatenate([np.diff(np.unique(u)), np.diff(np.unique(v))])
+    steps = steps[steps > 0]
+    return float(steps.min()) if steps.size else 16.0
+
+
+def _gridded(m: dict, key: str):
+    """A per-pixel map (JSON ``u``, ``v``, values on a regular grid) as an image, NaN where it has no
+    value, and its extent in pixels; None for an empty map."""
+    u, v = np.asarray(m["u"], dtype=float), np.asarray(m["v"], dtype=float)
+    if u.size == 0:
+        return None
+    step = _grid_step(u, v)
+    iu = np.rint((u - u.min()) / step).astype(int)
+    iv = np.rint((v - v.min()) / step).astype(int)
+    img = np.full((iv.max() + 1, iu.max() + 1), np.nan)
+    img[iv, iu] = np.array(m[key], dtype=float)
+    half = step / 2
+    return img, (u.min() - half, u.max() + half, v.max() + half, v.min() - half)
+
+
+def _log_norm(maps: list[dict], key: str):
+    """One log colour scale for a figure's maps: good and bad calibrations differ by orders of magnitude;
+    the 1st-99th percentiles of the pooled values, so that a few wild pixels do not wash the rest out."""
+    from matplotlib.colors import LogNorm
+
+    allv = np.concatenate([np.array(m[key], dtype=float) for m in maps] or [np.array([])])
+    fin = allv[np.isfinite(allv) & (allv > 0)]
+    lo, hi = (np.percentile(fin, [1, 99]) if fin.size else (1e-3, 1.0))
+    lo = max(float(lo), 1e-5)
+    return LogNorm(vmin=lo, vmax=max(float(hi), 2 * lo))
+
+
+def _pixel_map_figure(rows, column: str, key: str, title_of, cmap: str, label: str):
+    """Image-shaped heat maps, one panel per row, wrapped, on one log colour scale; the figure.
+    Values below the scale are drawn at its bottom colour (exact calibrations give 0)."""
+    maps = [_load_json(s) for s in rows[column]]
+    norm = _log_norm(maps, key)
+    fig, axes, ncol, cax = _panel_grid(len(rows), colorbar=True)
+    im = None
+    for ax, (_, r), m in zip(axes, rows.iterrows(), maps):
+        grid = _gridded(m, key)
+        if grid is None:
+            ax.text(0.5, 0.5, "no valid pixel", ha="center", va="center", fontsize=8, transform=ax.transAxes)
+        else:
+            im = ax.imshow(np.clip(grid[0], norm.vmin, None), extent=grid[1], norm=norm, cmap=cmap,
+                           interpolation="nearest")
+        ax.set_title(title_of(r), fontsize=8, y=TITLE_Y)
+    _frame_panels(axes, ncol, rows.iloc[0])
+    if im is not None:
+        fig.colorbar(im, cax=cax, label=label)
     return fig
 
 
 def ray_angle_maps(df, out_dir: Path, colors) -> list[tuple[Path, str]]:
-    from matplotlib.colors import Normalize
-
     out = []
-    for rig, obs, g, maps in _pixel_map_rows(df, "ray_angle_map"):
-        allv = np.concatenate([np.array(m["deg"], dtype=float) for m in maps])
-        vmax = float(np.nanmax(allv)) if np.isfinite(allv).any() else 1.0
-        fig = _pixel_map_figure(g, maps, "deg", lambda r: f"{r['method']}\nmean {r['ray_angle_error_deg']:.3g} deg",
-                                Normalize(vmin=0, vmax=vmax), "viridis", len(g), (4.2, 3.6), "ray-angle error [deg]")
+    for rig, obs, rows in _panel_rows(df, "ray_angle_map"):
+        fig = _pixel_map_figure(rows, "ray_angle_map", "deg",
+                                lambda r: f"{r['method']}\nmean {_num(r['ray_angle_error_deg'])} deg",
+                                "viridis", "ray-angle error [deg] (log scale)")
         fig.suptitle(f"ray-angle error over the image: {rig} ({obs})", fontsize=10)
-        out.append((_save(fig, out_dir, _slug(f"rayangle_{rig}")), f"Ray-angle error per pixel on {rig} ({obs}): "
-                    "the angle between each pixel's calibrated and true ray, after the best aligning rotation."))
+        png = _save(fig, out_dir, _slug(f"rayangle_{rig}"), tight=False)
+        out.append((png, f"Ray-angle error per pixel on {rig} ({obs}): "
+                    "the angle between each pixel's calibrated and true ray, after the best aligning rotation; "
+                    f"one log colour scale for every panel; {ONE_PANEL_PER_METHOD}"))
     return out
 
 
 def projection_diff_maps(df, out_dir: Path, colors) -> list[tuple[Path, str]]:
     """mrcal-style heat maps: per pixel, how far two calibrations from disjoint halves of the views disagree."""
-    from matplotlib.colors import LogNorm
-
     out = []
-    for rig, obs, g, maps in _pixel_map_rows(df, "projection_diff_map"):
-        allv = np.concatenate([np.array(m["px"], dtype=float) for m in maps])
-        fin = allv[np.isfinite(allv) & (allv > 0)]
-        # a log scale: good and bad calibrations differ by orders of magnitude; the 1st-99th
-        # percentiles, so that a few wild pixels do not wash the rest out
-        lo, hi = (np.percentile(fin, [1, 99]) if fin.size else (1e-3, 1.0))
-        norm = LogNorm(vmin=max(float(lo), 1e-4), vmax=max(float(hi), 2 * max(float(lo), 1e-4)))
-        fig = _pixel_map_figure(g, maps, "px", lambda r: f"{r['method']}\nmean {r['projection_diff_px']:.3g} px",
-                                norm, "magma", 6, (3.6, 3.2), "projection difference [px] (log scale)", clip_low=True)
+    for rig, obs, rows in _panel_rows(df, "projection_diff_map"):
+        fig = _pixel_map_figure(rows, "projection_diff_map", "px",
+                                lambda r: f"{r['method']}\nmean {_num(r['projection_diff_px'])} px",
+                                "magma", "projection difference [px] (log scale)")
         fig.suptitle(f"projection difference of two half-calibrations: {rig} ({obs})", fontsize=10)
-        out.append((_save(fig, out_dir, _slug(f"projdiff_{rig}")), f"Projection difference on {rig} ({obs}), "
+        png = _save(fig, out_dir, _slug(f"projdiff_{rig}"), tight=False)
+        out.append((png, f"Projection difference on {rig} ({obs}), "
                     "mrcal-style: each pixel unprojected by the calibration from the even training views, "
-                    "rotated by the best aligning rotation and projected by the one from the odd views."))
+                    "rotated by the best aligning rotation and projected by the one from the odd views; "
+                    f"one log colour scale for every panel; {ONE_PANEL_PER_METHOD}"))
     return out
 
 
+def _nice(x: float) -> float:
+    """``x`` rounded down to 1, 2 or 5 times a power of ten (a magnification a reader can take in)."""
+    p = 10.0 ** np.floor(np.log10(x))
+    return float(max(f for f in (1.0, 2.0, 5.0, 10.0) if f * p <= x * (1 + 1e-9)) * p)
+
+
+def _magnification(residuals: list) -> float:
+    """One arrow magnification for a figure: the median panel's 95th-percentile residual becomes a
+    :data:`ARROW_PX` px arrow (a worse panel's arrows run long, a better one's short: comparable)."""
+    p95 = [float(np.nanpercentile(np.hypot(r[:, 2], r[:, 3]), 95)) for r in residuals if len(r)]
+    p95 = [p for p in p95 if np.isfinite(p) and p > 0]
+    return _nice(ARROW_PX / float(np.median(p95))) if p95 else 1.0
+
+
 def residual_plots(df, out_dir: Path, colors) -> list[tuple[Path, str]]:
-    if "heldout_residuals" not in df.columns:
-        return []
-    plt = _plt()
-    d = main_rows(df)
-    d = d[(d["status"] == "ok") & d["heldout_residuals"].notna()]
     out = []
-    for rig, g in d.groupby("rig", sort=False):
-        obs = _pick_obs(g)
-        g = g[g.apply(obs_label, axis=1) == obs]
-        if g.empty:
-            continue
-        fig, axes = plt.subplots(1, len(g), figsize=(4.2 * len(g), 3.6), squeeze=False)
-        for ax, (_, r) in zip(axes[0], g.iterrows()):
-            res = np.array(json.loads(r["heldout_residuals"]), dtype=float).reshape(-1, 4)
+    for rig, obs, rows in _panel_rows(df, "heldout_residuals"):
+        residuals = [np.array(_load_json(s), dtype=float).reshape(-1, 4) for s in rows["heldout_residuals"]]
+        mag = _magnification(residuals)
+        fig, axes, ncol, _ = _panel_grid(len(rows))
+        for ax, (_, r), res in zip(axes, rows.iterrows(), residuals):
             if len(res):
-                mag = np.hypot(res[:, 2], res[:, 3])
-                scale = max(float(np.nanpercentile(mag, 95)), 1e-12) / 25.0  # 95th percentile -> 25 px arrow
-                ax.quiver(res[:, 0], res[:, 1], res[:, 2], res[:, 3], color=colors[r["method"]],
-                          angles="xy", scale_units="xy", scale=scale, width=0.004)
-                ax.text(0.02, 0.02, f"arrow x{1 / scale:.3g}", transform=ax.transAxes, fontsize=7)
-            ax.set_title(f"{r['method']}\nheld-out {r['rmse_heldout_px']:.3g} px", fontsize=8)
-            ax.set_aspect("equal")
-            if "image_w" in r and r["image_w"] == r["image_w"]:
-                ax.set_xlim(-0.5, r["image_w"] - 0.5)
-                ax.set_ylim(-0.5, r["image_h"] - 0.5)
-            ax.invert_yaxis()
-            ax.set_xlabel("u [px]")
-            ax.set_ylabel("v [px]")
-        fig.suptitle(f"held-out residuals: {rig} ({obs})", fontsize=10)
-        fig.tight_layout()
-        out.append((_save(fig, out_dir, _slug(f"residuals_{rig}")), f"Held-out reprojection residual vectors on "
-                    f"{rig} ({obs}), magnified (factor in each panel)."))
+                ax.quiver(res[:, 0], res[:, 1], mag * res[:, 2], mag * res[:, 3], color=colors[r["method"]],
+                          angles="xy", scale_units="xy", scale=1.0, width=0.005, rasterized=True)
+            else:
+                ax.text(0.5, 0.5, "no held-out corner reprojected", ha="center", va="center", fontsize=8,
+                        transform=ax.transAxes)
+            ax.set_title(f"{r['method']}\nheld-out {_num(r['rmse_heldout_px'])} px", fontsize=8, y=TITLE_Y)
+        _frame_panels(axes, ncol, rows.iloc[0])
+        fig.suptitle(f"held-out residuals: {rig} ({obs}); arrows magnified x{mag:g} in every panel", fontsize=10)
+        png = _save(fig, out_dir, _slug(f"residuals_{rig}"), tight=False)
+        out.append((png, f"Held-out reprojection residual vectors on "
+                    f"{rig} ({obs}), magnified x{mag:g} (the same in every panel); {ONE_PANEL_PER_METHOD}"))
     return out
 
 
@@ -324,7 +446,7 @@ def single_image(df, out_dir: Path, colors) -> list[tuple[Path, str]]:
         return []
     plt = _plt()
     one = df[(df["split"] == "crossval") & (df["cv_train_views"] == 1)].copy()
-    one["obs"] = one.apply(obs_label, axis=1)
+    one["obs"] = obs_labels(one)
     out = []
     for (rig, obs), g in one.groupby(["rig", "obs"], sort=False):
         methods = list(dict.fromkeys(g["method"]))
@@ -349,7 +471,7 @@ def single_image(df, out_dir: Path, colors) -> list[tuple[Path, str]]:
             ax.set_xticks(x, [str(v) for v in views], fontsize=8)
             ax.set_xlabel("calibration image (dataset view)")
             ax.set_ylabel("RMSE [px]")
-            ax.set_title(m, fontsize=9)
+            ax.set_title(m, fontsize=9, y=TITLE_Y)
             ax.grid(axis="y", alpha=0.3)
             ax.legend(fontsize=7)
         fig.suptitle(f"single-image calibration: {rig}, {obs}", fontsize=10)

@@ -38,7 +38,9 @@ table{border-collapse:collapse;font-size:12px;margin:0.5em 0 1.5em}th,td{border:
 th{background:#f0f0f0}td.num{text-align:right;font-variant-numeric:tabular-nums}
 tr.failed td,tr.timeout td,tr.skipped td{color:#a33}figure{margin:1em 0}figcaption{font-size:12px;color:#555}
 img{max-width:100%}pre{background:#f7f7f7;padding:1em;overflow:auto;font-size:12px}
-#omnibench-selfcheck{font-size:11px;color:#888}"""
+#omnibench-selfcheck{font-size:11px;color:#888}
+dl.definitions{font-size:12px;display:grid;grid-template-columns:max-content auto;gap:2px 1em;margin:0 0 1.5em}
+dl.definitions dt{font-weight:600}dl.definitions dd{margin:0}"""
 
 
 def table_html(t, status_col: str | None = None) -> str:
@@ -54,6 +56,16 @@ def table_html(t, status_col: str | None = None) -> str:
         out.append(f"<tr{cls}>" + "".join(cells) + "</tr>")
     out.append("</tbody></table>")
     return "\n".join(out)
+
+
+def definitions_html(definitions: dict) -> str:
+    """A ``<dl>`` of ``column -> definition`` (backquoted names as code)."""
+    def code(text: str) -> str:
+        parts = html.escape(text).split("`")
+        return "".join(f"<code>{p}</code>" if i % 2 else p for i, p in enumerate(parts))
+
+    items = "".join(f"<dt>{html.escape(c)}</dt><dd>{code(t)}</dd>" for c, t in definitions.items())
+    return f'<dl class="definitions">{items}</dl>'
 
 
 def image_html(png: Path, caption: str) -> str:

@@ -3,7 +3,8 @@
 Writes into the output folder::
 
     report.md, report.html     the tables and figures (HTML: one self-contained page
-                               with the suite file and the environment)
+                               with the suite file and the environment); the method
+                               table's columns defined under it (tables.METHOD_COLUMNS)
     tables/*.csv, tables/*.tex per-rig run tables and the per-method summary (booktabs)
     figures/*.png, *.pdf       held-out RMSE bars, cross-validation curves, sweeps,
                                ray-angle heat maps, held-out residual vectors; with
@@ -20,7 +21,8 @@ from pathlib import Path
 from . import figures as F
 from . import html as H
 from .metrics import METRICS
-from .tables import main_rows, method_summary, run_table, to_latex, to_markdown
+from .tables import (METHOD_COLUMNS, METHOD_RUNS, column_definitions_markdown, main_rows, method_summary, run_table,
+                     to_latex, to_markdown)
 from .unwarping import unwarp_section
 
 ENV_COLUMNS = ["git_commit", "omnibench_version", "python_version", "numpy_version", "scipy_version",
@@ -59,8 +61,11 @@ def write_report(results_dir, out_dir=None, suite_text: str | None = None) -> Pa
     summary = method_summary(df)
     summary.to_csv(out_dir / "tables" / "methods.csv", index=False)
     (out_dir / "tables" / "methods.tex").write_text(to_latex(summary, f"Methods measured by suite {suite}."))
-    md += ["## Methods (the measured counterpart of Caron's Table 3.2)", "", to_markdown(summary), ""]
-    html_sections.append(("Methods (the measured counterpart of Caron's Table 3.2)", H.table_html(summary)))
+    head = "Methods (the measured counterpart of Caron's Table 3.2)"
+    md += [f"## {head}", "", to_markdown(summary), "", f"{METHOD_RUNS} The columns:", "",
+           column_definitions_markdown(METHOD_COLUMNS), ""]
+    html_sections.append((head, H.table_html(summary) + f"<p>{H.html.escape(METHOD_RUNS)} The columns:</p>"
+                          + H.definitions_html(METHOD_COLUMNS)))
 
     md += ["## Figures", ""]
     fig_html = []
@@ -84,7 +89,7 @@ def write_report(results_dir, out_dir=None, suite_text: str | None = None) -> Pa
         head = f"{rig} ({kind}, {central})"
         md += [f"## {head}", "", to_markdown(t), ""]
         notes = [f"- {r['method']} / {r['obs_mode']} sigma={r['sigma_px']:g}: **{r['status']}**: "
-                 + (str(r["reason"])[:400] + (" [...]" if len(str(r["reason"])) > 400 else ""))
+                 + str(r["reason"])  # whole: a library's own message comes last in a long reason
                  for _, r in g[g["status"] != "ok"].iterrows()]
         md += notes + ([""] if notes else [])
         html_sections.append((head, H.table_html(t, status_col="status")

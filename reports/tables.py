@@ -34,6 +34,17 @@ def obs_label(row) -> str:
     return f"{row['obs_mode']} sigma={row['sigma_px']:g}"
 
 
+def obs_labels(df):
+    """:func:`obs_label` of every row, as a Series on ``df``'s index (one pass over the distinct pairs)."""
+    import pandas as pd
+
+    if df.empty:
+        return pd.Series([], index=df.index, dtype=object)
+    pairs = list(zip(df["obs_mode"], df["sigma_px"]))
+    label = {p: obs_label({"obs_mode": p[0], "sigma_px": p[1]}) for p in set(pairs)}
+    return pd.Series([label[p] for p in pairs], index=df.index, dtype=object)
+
+
 def fmt(x) -> str:
     if x is None or (isinstance(x, (float, np.floating)) and math.isnan(x)):
         return "-"
@@ -58,48 +69,72 @@ def run_table(g):
     out = {}
     for col, head in RUN_COLUMNS:
         if col == "obs":
-            out[head] = [obs_label(r) for _, r in g.iterrows()]
+            out[head] = list(obs_labels(g))
         else:
             out[head] = list(g[col]) if col in g.columns else [np.nan] * len(g)
     return pd.DataFrame(out)
 
 
-def method_summary(df):
-    """The measured counterpart of Caron's Table 3.2, one row per method.
+#: The method table's columns and what each means, in table order: the one place they are defined
+#: (report.md and report.html print them under the table, after :data:`METHOD_RUNS`).
+METHOD_RUNS = ("Each row pools the method's main-split runs: every rig, observation mode and repetition "
+               "(the cross-validation stages are left out).")
+METHOD_COLUMNS = {
+    "method": "the method's name (`omnibench methods`, or the suite's `[[methods]]` name)",
+    "model": "the camera model it fits",
+    "pattern": "the target kinds of its attempted runs (chessboard, circle-grid, corner-cube)",
+    "criterion": "what it minimises",
+    "solver": "how it minimises it",
+    "largest FOV < 1 px [deg]": "the widest rig field of view (`rig_fov_deg`, from the rig's exact geometry) "
+                                "among its successful runs with held-out RMSE under 1 px; "
+                                "\"-\" when there is none (real sets have no known field of view)",
+    "held-out RMSE [px] (median)": "median `rmse_heldout_px` of its successful runs: the held-out views "
+                                   "posed with the calibrated intrinsics fixed",
+    "ray angle [deg] (mean)": "mean `ray_angle_error_deg` of its successful runs: the angle between each "
+                              "pixel's calibrated and true ray, averaged over the image (synthetic rigs only)",
+    "time [s] (median)": "median wall-clock calibration time `time_s` of its successful runs",
+    "failure rate": "the share of its attempted runs whose status is not ok (failed, error, timeout)",
+    "runs": "its attempted runs (skipped ones not counted)",
+    "skipped": "its runs skipped because the rig or target cannot supply what it needs "
+               "(or the method is not installed)",
+}
 
-    Model, pattern, criterion, solver; the largest rig field of view it
-    calibrated with held-out RMSE under 1 px; median held-out RMSE and mean
-    ray-angle error over its successful main-split runs; median time;
-    failure rate (runs attempted whose status is not ok; ``skipped`` runs, where
-    the rig or target could not supply what the method needs, are counted
-    apart). The pattern is the target kind of the runs attempted.
-    """
+
+def _summary_row(method: str, all_runs) -> dict:
+    """The :data:`METHOD_COLUMNS` of one method from its main-split rows."""
+    g = all_runs[all_runs["status"] != "skipped"]
+    ok = g[g["status"] == "ok"]
+    good = ok[ok["rmse_heldout_px"] < 1.0] if "rmse_heldout_px" in ok else ok.iloc[0:0]
+    criterion = all_runs["method_criterion"].iloc[0] if "method_criterion" in all_runs else ""
+    return {
+        "method": method,
+        "model": all_runs["model"].iloc[0],
+        "pattern": (", ".join(sorted(set(g["target_kind"].dropna()))) or "-") if "target_kind" in g
+                   else "chessboard",
+        "criterion": criterion or "reprojection error",
+        "solver": all_runs["method_solver"].iloc[0] if "method_solver" in all_runs else "",
+        "largest FOV < 1 px [deg]": float(good["rig_fov_deg"].max()) if len(good) and "rig_fov_deg" in good else np.nan,
+        "held-out RMSE [px] (median)": float(ok["rmse_heldout_px"].median()) if len(ok) else np.nan,
+        "ray angle [deg] (mean)": (float(ok["ray_angle_error_deg"].mean())
+                                   if len(ok) and "ray_angle_error_deg" in ok else np.nan),
+        "time [s] (median)": float(ok["time_s"].median()) if len(ok) else np.nan,
+        "failure rate": float((g["status"] != "ok").mean()) if len(g) else np.nan,
+        "runs": len(g),
+        "skipped": int((all_runs["status"] == "skipped").sum()),
+    }
+
+
+def method_summary(df):
+    """The measured counterpart of Caron's Table 3.2, one row per method: :data:`METHOD_COLUMNS`."""
     import pandas as pd
 
-    d = main_rows(df)
-    rows = []
-    for m, all_runs in d.groupby("method", sort=True):
-        g = all_runs[all_runs["status"] != "skipped"]
-        ok = g[g["status"] == "ok"]
-        good = ok[ok["rmse_heldout_px"] < 1.0] if "rmse_heldout_px" in ok else ok.iloc[0:0]
-        rows.append({
-            "method": m,
-            "model": all_runs["model"].iloc[0],
-            "pattern": (", ".join(sorted(set(g["target_kind"].dropna()))) or "-") if "target_kind" in g
-                       else "chessboard",
-            "criterion": (all_runs["method_criterion"].iloc[0]
-                          if "method_criterion" in all_runs and all_runs["method_criterion"].iloc[0]
-                          else "reprojection error"),
-            "solver": all_runs["method_solver"].iloc[0] if "method_solver" in all_runs else "",
-            "largest FOV < 1 px [deg]": float(good["rig_fov_deg"].max()) if len(good) and "rig_fov_deg" in good else np.nan,
-            "held-out RMSE [px] (median)": float(ok["rmse_heldout_px"].median()) if len(ok) else np.nan,
-            "ray angle [deg] (mean)": float(ok["ray_angle_error_deg"].mean()) if len(ok) and "ray_angle_error_deg" in ok else np.nan,
-            "time [s] (median)": float(ok["time_s"].median()) if len(ok) else np.nan,
-            "failure rate": float((g["status"] != "ok").mean()) if len(g) else np.nan,
-            "runs": len(g),
-            "skipped": int((all_runs["status"] == "skipped").sum()),
-        })
-    return pd.DataFrame(rows)
+    rows = [_summary_row(m, g) for m, g in main_rows(df).groupby("method", sort=True)]
+    return pd.DataFrame(rows, columns=list(METHOD_COLUMNS))
+
+
+def column_definitions_markdown(definitions: dict) -> str:
+    """A Markdown list, one ``- **column**: definition`` line per column."""
+    return "\n".join(f"- **{col}**: {text}" for col, text in definitions.items())
 
 
 def to_markdown(t) -> str:

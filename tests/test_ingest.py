@@ -243,3 +243,90 @@ def test_real_suites_load():
     assert {r.name for r in suite.rigs} == set(REAL_SETS)
     assert {o["mode"] for o in suite.observations} == {"corners", "images"}
     assert load_suite(REPO / "bench" / "suites" / "real-crossval.toml").spec["crossval"]["enabled"]
+
+
+def _board_folder(folder, n=3, cols=6, rows=4):
+    """``n`` images of one synthetic ``cols x rows`` board, turned and shifted a little, all the same size."""
+    import cv2
+
+    folder.mkdir(parents=True, exist_ok=True)
+    img, _ = _board_image(cols, rows)
+    h, w = img.shape
+    for k in range(n):
+        turn = cv2.getRotationMatrix2D((w / 2, h / 2), 6.0 * (k - 1), 1.0)
+        turn[0, 2] += 8 * (k - 1)
+        cv2.imwrite(str(folder / f"view{k}.png"), cv2.warpAffine(img, turn, (w, h), borderValue=8))
+    return folder
+
+
+@pytest.fixture
+def plain_detector(monkeypatch):
+    """The detector's first attempt only: an image without the board costs one finder call, not sixteen."""
+    from omnibench.interop import detect
+
+    monkeypatch.setattr(detect, "ATTEMPTS", detect.ATTEMPTS[:1])
+
+
+def test_ingest_skips_unreadable_images(tmp_path, capsys, plain_detector):
+    from omnibench.bench.cli import main
+
+    folder = _board_folder(tmp_path / "set")
+    (folder / "x.png").write_bytes(b"garbage bytes, not an image")
+    (folder / "y.jpg").write_bytes(b"")
+    out = tmp_path / "ds"
+    assert main(["ingest", str(folder), "--board", "6x4", "--square-mm", "30", "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert "3 images (2 unreadable skipped: x.png, y.jpg)" in captured.out
+    assert "detected the board in 3 (100 %)" in captured.out
+    assert ("omnibench: warning: skipped x.png: OpenCV cannot decode it as an image (27 bytes; it does not "
+            "start with the PNG signature)") in captured.err
+    assert "omnibench: warning: skipped y.jpg: empty file" in captured.err
+    ds = load_dataset(out)
+    assert [raw["source_image"] for raw in ds.meta["views"]] == ["view0.png", "view1.png", "view2.png"]
+    assert all(v.q_obs is not None and np.isfinite(v.q_obs).all() for v in ds.views)
+    block = ds.meta["ingest"]
+    assert [(s["image"], s["reason"][:13]) for s in block["skipped_images"]] == [("x.png", "OpenCV cannot"),
+                                                                                 ("y.jpg", "empty file")]
+    assert block["detection"]["images"] == 3 and block["detection"]["unreadable_images"] == 2
+    assert block["warnings"] == []
+
+
+def test_ingest_of_unreadable_images_only_writes_nothing(tmp_path):
+    (tmp_path / "set").mkdir()
+    (tmp_path / "set" / "x.png").write_bytes(b"\x89PNG\r\n\x1a\n truncated")
+    with pytest.raises(ConfigError, match=r"none of its 1 images could be read \(x.png: OpenCV cannot decode"):
+        ingest(tmp_path / "set", "6x4", 0.03, tmp_path / "ds")
+    assert not (tmp_path / "ds").exists()
+
+
+def test_ingest_board_counted_in_squares_is_an_error_with_a_hint(tmp_path, capsys, plain_detector):
+    """--board 7x5 for a board of 7 x 5 squares (6x4 inner corners): no board found, exit 2, the right count named."""
+    from omnibench.bench.cli import main
+
+    folder = _board_folder(tmp_path / "set")
+    out = tmp_path / "ds"
+    assert main(["ingest", str(folder), "--board", "7x5", "--square-mm", "30", "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("omnibench: error: no 7x5 chessboard found in any of the 3 images of ")
+    assert "--board COLSxROWS counts inner corners, the squares minus one" in err
+    assert "a board of 7 x 5 squares is --board 6x4" in err
+    assert err.rstrip().endswith("found with --board 6x4 in 3 of 3 tried images: did you count squares?")
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_ingest_board_in_few_images_is_a_warning(tmp_path, capsys, plain_detector):
+    import cv2
+
+    folder = _board_folder(tmp_path / "set", n=1)
+    shape = cv2.imread(str(folder / "view0.png"), cv2.IMREAD_GRAYSCALE).shape
+    rng = np.random.default_rng(2)
+    for k in range(5):  # no board in these
+        cv2.imwrite(str(folder / f"wall{k}.png"), rng.integers(100, 140, size=shape, dtype=np.uint8))
+    ds = load_dataset(ingest(folder, "6x4", 0.03, tmp_path / "ds").parent)
+    warnings = ds.meta["ingest"]["warnings"]
+    assert len(warnings) == 1
+    assert warnings[0].startswith("the 6x4 chessboard was found in only 1 of 6 images (17 %)")
+    assert warnings[0].endswith("not found with --board 5x3 either (5 images tried)")
+    assert f"omnibench: warning: {warnings[0]}" in capsys.readouterr().err
+    assert sum(v.q_obs is not None for v in ds.views) == 1

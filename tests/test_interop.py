@@ -248,24 +248,180 @@ def test_cli_export_and_convert(tmp_path, capsys):
     assert read_calibration(tmp_path / "cal2.yaml").params == pytest.approx(PARAMS["mei"])
 
 
-def test_export_calibrations_from_results(tmp_path):
+def _results_table(tmp_path, rows, image_size=(752, 480)):
+    """A results folder with ``rows`` (method, model, status, params or None) and its dataset's image size."""
     import pandas as pd
-
-    from omnibench.interop.cli import export_calibrations
 
     res = tmp_path / "res"
     (res / "datasets" / "cam-rep0").mkdir(parents=True)
-    (res / "datasets" / "cam-rep0" / "dataset.json").write_text(json.dumps({"image_size": [752, 480]}))
-    rows = [{"rig": "cam", "obs_mode": "corners", "method": m, "model": mod, "repetition": 0, "sigma_px": 0.0,
-             "status": st, "params": json.dumps(PARAMS[mod]) if st == "ok" else None}
-            for m, mod, st in [("opencv-omnidir", "mei", "ok"), ("opencv-fisheye", "kannala-brandt", "ok"),
-                               ("opencv-fisheye", "kannala-brandt", "failed")]]
-    pd.DataFrame(rows).to_parquet(res / "results.parquet")
-    written = sorted(p.name for p in export_calibrations(res, tmp_path / "cals"))
-    assert written == ["cam__corners__opencv-fisheye__rep0.camchain.yaml",
-                       "cam__corners__opencv-fisheye__rep0.opencv.yaml",
-                       "cam__corners__opencv-omnidir__rep0.camchain.yaml",
-                       "cam__corners__opencv-omnidir__rep0.opencv.yaml"]
+    (res / "datasets" / "cam-rep0" / "dataset.json").write_text(json.dumps({"image_size": list(image_size)}))
+    table = [{"rig": rig, "obs_mode": "corners", "method": m, "model": mod, "repetition": 0, "sigma_px": 0.0,
+              "status": st, "reason": "it diverged" if st != "ok" else None,
+              "params": json.dumps(par) if par is not None else None}
+             for rig, m, mod, st, par in rows]
+    pd.DataFrame(table).to_parquet(res / "results.parquet")
+    return res
+
+
+def test_export_calibrations_from_results(tmp_path):
+    from omnibench.interop.cli import export_calibrations
+
+    res = _results_table(tmp_path, [("cam", "opencv-omnidir", "mei", "ok", PARAMS["mei"]),
+                                    ("cam", "opencv-fisheye", "kannala-brandt", "ok", PARAMS["kannala-brandt"]),
+                                    ("cam", "opencv-fisheye", "kannala-brandt", "failed", None)])
+    report = export_calibrations(res, tmp_path / "cals")
+    assert sorted(p.name for p in report.written) == ["cam__corners__opencv-fisheye__rep0.camchain.yaml",
+                                                      "cam__corners__opencv-fisheye__rep0.opencv.yaml",
+                                                      "cam__corners__opencv-omnidir__rep0.camchain.yaml",
+                                                      "cam__corners__opencv-omnidir__rep0.opencv.yaml"]
+    assert all(p.is_file() for p in report.written)
+    assert [(r.stem, r.reason) for r in report.skipped] == [
+        ("cam__corners__opencv-fisheye__rep0", "status failed: it diverged")]
+    # two ok rows with the same stem (settings the stem does not name) do not overwrite each other's files
+    res2 = _results_table(tmp_path / "twice", [("cam", "opencv-omnidir", "mei", "ok", PARAMS["mei"])] * 2)
+    assert [r.stem for r in export_calibrations(res2, tmp_path / "cals2").rows] == [
+        "cam__corners__opencv-omnidir__rep0", "cam__corners__opencv-omnidir__rep0__2"]
+
+
+SCARAMUZZA_FISHEYE = {"fx": 230.1, "fy": 230.2, "cx": 511.6, "cy": 383.6, "a2": -0.3613, "a3": 0.05521,
+                      "a4": -0.05315, "a5": 0.0, "a6": 0.0}  # fisheye-180 of the quick suite, rounded
+SCARAMUZZA_MIRROR = {"fx": 134.9, "fy": 135.2, "cx": 483.2, "cy": 414.5, "a2": -0.2357, "a3": -0.009663,
+                     "a4": 0.002906, "a5": 0.0, "a6": 0.0}  # hyper-misaligned of the quick suite, rounded
+
+
+def _pixel_grid(size, n=(33, 25)):
+    u, v = np.meshgrid(np.linspace(0, size[0] - 1, n[0]), np.linspace(0, size[1] - 1, n[1]))
+    return np.stack([u.ravel(), v.ravel()], axis=-1)
+
+
+@pytest.mark.parametrize("params", [SCARAMUZZA_FISHEYE, SCARAMUZZA_MIRROR], ids=["fisheye", "mirror"])
+def test_ocamcalib_file_reproduces_the_scaramuzza_projection(tmp_path, params):
+    """calib_results.txt read back: the model's projection to < 1e-6 px on a grid over the whole image."""
+    from omnibench.interop.ocamcalib_file import ocam_cam2world, ocam_world2cam, read_calib_results
+    from omnibench.interop.ocamcalib_file import write_calib_results
+
+    size = (1024, 768)
+    model = MODELS.get("scaramuzza")
+    vec = np.array([params[n] for n in model.param_names])
+    path = write_calib_results(Calibration(method="t", model="scaramuzza", params=dict(params)),
+                               tmp_path / "calib_results.txt", size)
+    back = read_calibration(path)
+    assert back.model == "scaramuzza" and back.info["format"] == "ocamcalib" and back.info["image_size"] == size
+    assert back.params == pytest.approx(params, rel=1e-14, abs=1e-15)
+    q = _pixel_grid(size)
+    rays, ok = model.unproject(vec, q)
+    assert ok.all()
+    q_back, ok_back = model.project(np.array([back.params[n] for n in model.param_names]), rays)
+    assert ok_back.all() and np.abs(q_back - q).max() < 1e-6
+    # the file's own equations (OCamCalib's cam2world: the direct polynomial, exact; world2cam: the fitted
+    # inverse polynomial, within the error the file states, and under 1e-6 px for the fisheye)
+    ocam = read_calib_results(path)
+    np.testing.assert_allclose(ocam_cam2world(ocam, q), rays, atol=1e-12)
+    err = np.abs(ocam_world2cam(ocam, rays) - q).max()
+    stated = float(ocam.comments[0].split("largest error ")[1].split(" px")[0])
+    assert err <= 1.5 * stated + 1e-12 and err < (1e-6 if params is SCARAMUZZA_FISHEYE else 1e-4)
+
+
+def test_ocamcalib_file_layout(tmp_path):
+    """The toolbox's layout: five commented blocks; OCamCalib's a0 = -fx, a1 = 0, centre (row, column), c = fy/fx."""
+    from omnibench.interop.ocamcalib_file import HEADERS, write_calib_results
+
+    p = SCARAMUZZA_FISHEYE
+    path = write_calib_results(Calibration(method="t", model="scaramuzza", params=dict(p)),
+                               tmp_path / "calib_results.txt", (1024, 768))
+    lines = path.read_text().splitlines()
+    comments = [line for line in lines if line.startswith("#")]
+    assert tuple(comments[:5]) == HEADERS and comments[5].startswith("#omnibench:")
+    data = [line.split() for line in lines if line and not line.startswith("#")]
+    assert [len(d) for d in data[2:]] == [2, 3, 2]
+    pol = [float(x) for x in data[0][1:]]
+    assert int(data[0][0]) == len(pol) == 5 and pol[0] == -p["fx"] and pol[1] == 0.0
+    assert pol[2] == pytest.approx(-p["a2"] / p["fx"], rel=1e-15)
+    assert pol[4] == pytest.approx(-p["a4"] / p["fx"] ** 3, rel=1e-15)
+    assert int(data[1][0]) == len(data[1]) - 1
+    assert [float(x) for x in data[2]] == [p["cy"], p["cx"]]
+    assert [float(x) for x in data[3]] == [p["fy"] / p["fx"], 0.0, 0.0]
+    assert data[4] == ["768", "1024"]
+
+
+def _with_block(text, header_start, numbers):
+    """``text`` with the numbers line after the comment starting ``header_start`` replaced."""
+    lines = text.splitlines()
+    i = next(k for k, line in enumerate(lines) if line.startswith(header_start))
+    lines[i + 2] = numbers
+    return "\n".join(lines) + "\n"
+
+
+@pytest.mark.parametrize("edit, match", [
+    (lambda t: _with_block(t, "#affine", "1.0 0.001 0.0"), "no affine terms d, e"),
+    (lambda t: _with_block(t, "#polynomial coefficients for the DIRECT", "3 -230 0.5 0.001"), "a1 = 0"),
+    (lambda t: _with_block(t, "#polynomial coefficients for the DIRECT", "3 230 0 0.001"), "a0 < 0"),
+    (lambda t: _with_block(t, "#polynomial coefficients for the DIRECT", "8 -230 0 0 0 0 0 0 1e-20"), "degree 7"),
+    (lambda t: t.split("#center")[0], "the centre .* the file ends after 0"),
+    (lambda t: _with_block(t, "#image size", "768 abc"), "not a number"),
+])
+def test_ocamcalib_file_errors(tmp_path, edit, match):
+    from omnibench.interop.ocamcalib_file import write_calib_results
+
+    path = write_calib_results(Calibration(method="t", model="scaramuzza", params=dict(SCARAMUZZA_FISHEYE)),
+                               tmp_path / "calib_results.txt", (1024, 768))
+    path.write_text(edit(path.read_text()))
+    with pytest.raises(ConfigError, match=match):
+        read_calibration(path)
+
+
+def test_export_calibrations_lists_every_skipped_row(tmp_path, capsys):
+    import csv
+
+    from omnibench.bench.cli import main
+    from omnibench.interop.ocamcalib_file import read_calib_results
+
+    radtan_k3 = {**PARAMS["pinhole-radtan"], "k3": 0.02}
+    res = _results_table(tmp_path, [
+        ("cam", "scaramuzza-2006", "scaramuzza", "ok", SCARAMUZZA_FISHEYE),
+        ("cam", "gasparini-2009", "ucm-tilt-brown", "ok", {"fx": 1.0}),
+        ("cam", "jeng-tsai-2008", "hyperbolic-noncentral", "ok", {"a": 1.0}),
+        ("cam", "opencv-pinhole", "pinhole-radtan", "ok", radtan_k3),
+        ("other", "ba-double-sphere", "double-sphere", "ok", PARAMS["double-sphere"]),  # no image size
+        ("cam", "opencv-fisheye", "kannala-brandt", "failed", None)], image_size=(1024, 768))
+    out = tmp_path / "cals"
+    assert main(["export-calibrations", str(res), "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    err = captured.err
+    assert "skipped cam__corners__gasparini-2009__rep0: no file format holds model ucm-tilt-brown" in err
+    assert "skipped cam__corners__jeng-tsai-2008__rep0: no file format holds model hyperbolic-noncentral" in err
+    assert "skipped other__corners__ba-double-sphere__rep0: Kalibr camchain: no image size" in err
+    assert "skipped cam__corners__opencv-fisheye__rep0: status failed: it diverged" in err
+    assert ("cam__corners__opencv-pinhole__rep0: wrote cam__corners__opencv-pinhole__rep0.opencv.yaml; "
+            "not written: Kalibr camchain: Kalibr's pinhole-radtan has no k3") in err
+    assert "wrote 2 files for 2 of 6 rows" in captured.out and "skipped 4 rows" in captured.out
+    with open(out / "index.csv", newline="") as f:
+        index = {r["stem"]: r for r in csv.DictReader(f)}
+    assert len(index) == 6 and sum(r["skipped"] == "1" for r in index.values()) == 4
+    assert index["cam__corners__gasparini-2009__rep0"]["reason"].startswith("no file format holds model")
+    assert "has no k3" in index["cam__corners__opencv-pinhole__rep0"]["refused_by"]
+    ocam_name = "cam__corners__scaramuzza-2006__rep0.calib_results.txt"
+    assert index["cam__corners__scaramuzza-2006__rep0"]["files"] == ocam_name
+    assert read_calib_results(out / ocam_name).image_size == (1024, 768)
+
+
+def test_cli_convert_calibration_ocamcalib(tmp_path, capsys):
+    from omnibench.bench.cli import main
+    from omnibench.interop.ocamcalib_file import write_calib_results
+
+    src = write_calib_results(Calibration(method="t", model="scaramuzza", params=dict(SCARAMUZZA_FISHEYE)),
+                              tmp_path / "calib_results.txt", (1024, 768))
+    assert main(["convert-calibration", str(src), "--to", "ocamcalib", "--out", str(tmp_path / "again.txt")]) == 0
+    assert read_calibration(tmp_path / "again.txt").params == pytest.approx(SCARAMUZZA_FISHEYE, rel=1e-14)
+    capsys.readouterr()
+    assert main(["convert-calibration", str(src), "--to", "opencv", "--out", str(tmp_path / "x.yaml")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("omnibench: error: OpenCV YAML: OpenCV has no model for 'scaramuzza'")
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    write_opencv_yaml(_calibration("mei"), tmp_path / "mei.yaml", (1280, 1024))
+    assert main(["convert-calibration", str(tmp_path / "mei.yaml"), "--to", "ocamcalib",
+                 "--out", str(tmp_path / "y.txt")]) == 2
+    assert "holds the scaramuzza model, not 'mei'" in capsys.readouterr().err
 
 
 # ---------------------------------------------------------------- the external method

@@ -137,8 +137,14 @@ def test_fisheye_recovers_kannala_brandt(kb_data):
 
 
 def test_fisheye_fails_past_90_degrees(mei_data):
-    with pytest.raises(CalibrationFailed, match="opencv-fisheye"):
-        METHODS.get("opencv-fisheye")().calibrate(mei_data[0])
+    """cv2.fisheye cannot represent corners past 90 degrees: it raises, or the sanity gate fails its result."""
+    from omnibench.bench.evaluate import evaluate
+
+    train, held, _ = mei_data
+    row = evaluate(METHODS.get("opencv-fisheye")(), train, held, {}, noise_px=0.0)
+    assert row["status"] == "failed", row
+    assert row["reason"].startswith("opencv-fisheye: every attempt failed") or (
+        row["reason"].startswith("sanity gate: ") and "cannot represent rays past 90 degrees" in row["reason"])
 
 
 def test_fisheye_wide_views_need_the_two_stage_start(kb_data):

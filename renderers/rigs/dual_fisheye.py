@@ -42,7 +42,7 @@ _BASELINE_MARGIN_DEG = 5.0
 def lens_fields(cx: float, cy: float) -> dict:
     """One lens: the fisheye rig's fields without the image size, with 195-degree defaults."""
     out = {k: v for k, v in FisheyeRig.fields.items() if k not in ("width", "height")}
-    out["f"] = Field(290.0, out["f"].doc, "px")
+    out["f"] = Field(290.0, out["f"].doc, "px", minimum=0.0, exclusive=True)
     out["fov_deg"] = Field(195.0, out["fov_deg"].doc, "deg")
     out["cx"] = Field(cx, "principal point u, full-image pixels (OpenCV pixel centres)", "px")
     out["cy"] = Field(cy, "principal point v", "px")
@@ -54,8 +54,8 @@ class DualFisheyeRig(Rig):
     kind = "dual-fisheye"
     description = "two back-to-back fisheyes side by side on one sensor (360 degrees); central only without baseline"
     fields = {
-        "width": Field(2048, "image width: lens 0 on the left half, lens 1 on the right", "px"),
-        "height": Field(1024, "image height", "px"),
+        "width": Field(2048, "image width: lens 0 on the left half, lens 1 on the right", "px", minimum=1),
+        "height": Field(1024, "image height", "px", minimum=1),
         "lens0": lens_fields(511.5, 511.5),
         "lens1": lens_fields(1535.5, 511.5),
         "rotation": Field([0.0, math.pi, 0.0], "lens 1's camera frame in lens 0's: rotation vector of R in "

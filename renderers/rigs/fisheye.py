@@ -66,13 +66,13 @@ class FisheyeRig(Rig):
                    "orthographic, kannala-brandt, ucm, eucm, double-sphere)")
     fields = {
         "projection": Field("equidistant", "projection law r = g(theta)", choices=PROJECTIONS),
-        "f": Field(230.0, "focal length, used for fx and fy where those are 0", "px"),
-        "fx": Field(0.0, "focal length along u (0: f)", "px"),
-        "fy": Field(0.0, "focal length along v (0: f)", "px"),
+        "f": Field(230.0, "focal length, used for fx and fy where those are 0", "px", minimum=0.0, exclusive=True),
+        "fx": Field(0.0, "focal length along u (0: f)", "px", minimum=0.0),
+        "fy": Field(0.0, "focal length along v (0: f)", "px", minimum=0.0),
         "cx": Field(511.5, "principal point u (OpenCV pixel centres)", "px"),
         "cy": Field(383.5, "principal point v", "px"),
-        "width": Field(1024, "image width", "px"),
-        "height": Field(768, "image height", "px"),
+        "width": Field(1024, "image width", "px", minimum=1),
+        "height": Field(768, "image height", "px", minimum=1),
         "fov_deg": Field(180.0, "full field of view (at most 200, inside the projection's domain)", "deg"),
         "k1": Field(0.0, "kannala-brandt: coefficient of theta^3"),
         "k2": Field(0.0, "kannala-brandt: coefficient of theta^5"),
