@@ -59,6 +59,7 @@ class DaskExecutor:
     """Tasks on a Dask cluster; a watcher logs at once when workers join, are lost, or none is left."""
 
     WATCH_S = 2.0
+    CONNECT_TIMEOUT_S = 20.0
 
     def __init__(self, scheduler: str, log: Callable[[str], None] | None = None):
         try:
@@ -68,7 +69,7 @@ class DaskExecutor:
         self.log = log or (lambda msg: None)
         self.scheduler = scheduler
         try:
-            self.client = Client(scheduler, timeout="20s")
+            self.client = Client(scheduler, timeout=f"{self.CONNECT_TIMEOUT_S:g}s")
         except (OSError, TimeoutError) as e:
             raise ConfigError(f"cannot reach the Dask scheduler at {scheduler}: {e}") from None
         self.workers = self._workers()

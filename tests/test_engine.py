@@ -137,15 +137,12 @@ def bad_methods():
 
 
 def test_misbehaving_methods_become_rows(bad_methods, tmp_path):
-    """The suite's limits: 2 s of CPU time, a 6 s wall-clock cap; the reference method needs far less CPU time."""
-    methods = ", ".join(f'"{m}"' for m in ["opencv-omnidir-ucm"] + BAD)
-    suite = write_suite(tmp_path, methods, rigs=("hyper",), sigmas=(0.0,),
-                        **{"timeout_s = 20": "timeout_s = 2\nwall_timeout_s = 6"})
+    """A 2 s CPU-time limit (the reference method needs about 0.3 s of CPU, whatever the machine's load)."""
+    methods = ", ".join(f'"{m}"' for m in ["opencv-omnidir-ucm"] + [b for b in BAD if b != "bad-hang"])
+    suite = write_suite(tmp_path, methods, rigs=("hyper",), sigmas=(0.0,), **{"timeout_s = 20": "timeout_s = 2"})
     df = run_suite(load_suite(suite), tmp_path / "out", quiet=True, jobs=2, use_cache=False)
     by = {m: g for m, g in df.groupby("method")}
     assert (by["opencv-omnidir-ucm"].status == "ok").all()
-    assert (by["bad-hang"].status == "timeout").all()
-    assert by["bad-hang"].reason.str.contains("wall-clock limit of 6 s").all()
     assert (by["bad-spin"].status == "timeout").all()
     assert by["bad-spin"].reason.str.contains("CPU time limit of 2 s").all()
     assert (by["bad-spin"].cpu_s >= 1.9).all()
@@ -156,7 +153,15 @@ def test_misbehaving_methods_become_rows(bad_methods, tmp_path):
     assert by["bad-segfault"].reason.str.contains("signal 11").all()
     assert (by["bad-exit"].status == "failed").all() and by["bad-exit"].reason.str.contains("code 3").all()
     assert (by["bad-declines"].status == "failed").all() and (by["bad-declines"].reason == "declined").all()
-    assert len(df) == 8
+    assert len(df) == 7
+
+
+def test_wall_clock_cap_stops_a_method_that_waits(bad_methods, tmp_path):
+    suite = write_suite(tmp_path, '"bad-hang"', rigs=("hyper",), sigmas=(0.0,),
+                        **{"timeout_s = 20": "timeout_s = 20\nwall_timeout_s = 3"})
+    df = run_suite(load_suite(suite), tmp_path / "out", quiet=True, jobs=1, use_cache=False)
+    assert (df.status == "timeout").all() and df.reason.str.contains("wall-clock limit of 3 s").all()
+    assert (df.cpu_s < 20).all()
 
 
 def _sleep_then_return(seconds):

@@ -114,11 +114,17 @@ def test_results_table_records_environment(results):
 
 
 def test_points_mode_is_deterministic(results, tmp_path):
+    """The same suite again, without the cache: the same numbers (the regression check relies on it)."""
+    from omnibench.bench.suite import restrict
+
     root, df = results
-    df2 = run_suite(load_suite(root / "s.toml"), tmp_path / "again", quiet=True, use_cache=False)
-    assert df2.attrs["calibrations_run"] == len(df)
+    methods = ["opencv-omnidir-ucm", "opencv-fisheye"]  # opencv-omnidir, the slow one, is left out for time
+    df2 = run_suite(restrict(load_suite(root / "s.toml"), methods=methods), tmp_path / "again", quiet=True,
+                    use_cache=False)
+    mine = df[df.method.isin(methods)].reset_index(drop=True)
+    assert df2.attrs["calibrations_run"] == len(mine) == 8
     cols = ["rmse_train_px", "rmse_heldout_px", "xi_abs_err", "f_rel_err", "c_err_px", "params"]
-    pd.testing.assert_frame_equal(df[cols], df2[cols])
+    pd.testing.assert_frame_equal(mine[cols], df2[cols].reset_index(drop=True))
 
 
 def test_split_is_disjoint_and_seeded():

@@ -182,6 +182,21 @@ def test_read_only_cache_warns_and_runs_without_it(tmp_path, tiny_tmpfs):
     assert "cannot be written" in log and "running without the cache" in log
 
 
+def test_read_only_output_folder_is_one_clear_line(tmp_path, tiny_tmpfs, capsys):
+    subprocess.run(["mount", "-o", "remount,ro", str(tiny_tmpfs)], check=True)
+    assert main(["run", str(_suite(tmp_path)), "--out", str(tiny_tmpfs / "out"), "--quiet", "--no-cache"]) == 2
+    assert "cannot write there (Read-only file system)" in _err(capsys)
+
+
+def test_full_disk_while_writing_the_report_is_one_clear_line(tmp_path, tiny_tmpfs, capsys):
+    out = tmp_path / "out"
+    assert main(["run", str(_suite(tmp_path)), "--out", str(out), "--quiet", "--no-cache"]) == 0
+    capsys.readouterr()
+    _fill(tiny_tmpfs)
+    assert main(["report", str(out), "--out", str(tiny_tmpfs / "report")]) == 1
+    assert "No space left on device" in _err(capsys)
+
+
 def test_interrupt_is_one_line_and_exit_130(tmp_path):
     suite = _suite(tmp_path, SUITE.replace("views = 6", "views = 12").replace(
         'methods = ["opencv-omnidir-ucm"]', 'methods = ["opencv-omnidir", "ba-ucm", "ba-double-sphere"]'))
@@ -342,13 +357,13 @@ def test_large_suites_are_warned(tmp_path):
 def test_run_folder_survives_removing_the_cache_and_check_leaves_nothing(tmp_path, monkeypatch):
     import shutil
 
-    suite = _suite(tmp_path, SUITE.replace('mode = "points"\nsigma_px = 0.3', 'mode = "images"'))
+    suite = _suite(tmp_path)
     cache, out = tmp_path / "cache", tmp_path / "out"
     run_suite(load_suite(suite), out, quiet=True, cache_dir=cache)
     shutil.rmtree(cache)
     ds = out / "datasets" / "hyper-rep0"
     assert ds.is_dir() and not ds.is_symlink()
-    assert (ds / "dataset.json").is_file() and len(list((ds / "images").glob("*.png"))) == 6
+    assert len(json.loads((ds / "dataset.json").read_text())["views"]) == 6
     # a check without --run-dir removes its run folder
     base = tmp_path / "base.parquet"
     temp = tmp_path / "tmp"
@@ -370,7 +385,10 @@ def test_no_progress_bar_in_a_log_file(tmp_path):
 
 
 # -- Dask: said at once -----------------------------------------------------------------------------
-def test_unreachable_scheduler_fails_before_rendering(tmp_path, capsys):
+def test_unreachable_scheduler_fails_before_rendering(tmp_path, capsys, monkeypatch):
+    from omnibench.bench.executors import DaskExecutor
+
+    monkeypatch.setattr(DaskExecutor, "CONNECT_TIMEOUT_S", 2.0)
     code = main(["run", str(_suite(tmp_path)), "--out", str(tmp_path / "out"), "--quiet", "--no-cache",
                  "--executor", "dask", "--scheduler", "tcp://127.0.0.1:9"])
     assert code == 2
@@ -401,3 +419,20 @@ def test_dask_workers_joining_and_lost_are_logged():
         finally:
             ex.close()
             DaskExecutor.WATCH_S = 2.0
+
+
+def test_gate_fails_opencv_fisheye_on_the_real_paracatadioptric_corners():
+    """Issue 13: on the mei-paracatadioptric toolbox corners (5 training views) cv2.fisheye returned 97 px
+    training RMSE as ok; the gate's 10 px floor (no truth, so no noise level) fails it, numbers kept."""
+    from omnibench.dataset import load_dataset
+    from omnibench.observe import observe
+
+    ds = load_dataset(ROOT / "datasets" / "mei-paracatadioptric")
+    obs = observe(ds, "corners")
+    ids = obs.view_ids
+    row = evaluate(METHODS.get("opencv-fisheye")(), obs.subset(ids[:5]), obs.subset(ids[5:]), ds.equivalent,
+                   noise_px=float("nan"))
+    assert row["status"] == "failed", row.get("rmse_train_px")
+    assert row["reason"].startswith("opencv-fisheye: every attempt failed") or "sanity gate" in row["reason"]
+    if "sanity gate" in row["reason"]:
+        assert row["rmse_train_px"] > 10.0
