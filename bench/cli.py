@@ -287,7 +287,18 @@ def main(argv=None) -> int:
     Exit status: 0 ok, 1 a check that failed or a file that could not be
     written (disk full, read-only), 2 a configuration error, 130 interrupted.
     """
+    import signal
+
+    from omnibench.bench.isolate import INTERRUPTED
+
     args = build_parser().parse_args(argv)
+
+    def on_sigint(signum, frame):
+        INTERRUPTED.set()
+        raise KeyboardInterrupt
+
+    INTERRUPTED.clear()
+    previous = signal.signal(signal.SIGINT, on_sigint) if _main_thread() else None
     try:
         return args.func(args)
     except ConfigError as e:
@@ -303,6 +314,15 @@ def main(argv=None) -> int:
         where = f" {e.filename}" if getattr(e, "filename", None) else ""
         print(f"omnibench: error: cannot write or read{where}: {e.strerror or e}", file=sys.stderr)
         return 1
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
+
+
+def _main_thread() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ from typing import Any, Callable, Iterator
 
 from omnibench.errors import ConfigError
 
-from .isolate import Outcome, Running, call_isolated
+from .isolate import Outcome, Running, call_isolated, raise_if_interrupted
 
 EXECUTORS = ("local", "dask")
 
@@ -36,6 +36,7 @@ class LocalExecutor:
         running: dict[int, Running] = {}
         try:
             while pending or running:
+                raise_if_interrupted()
                 while pending and len(running) < self.jobs:
                     i, arg = pending.pop()
                     running[i] = Running(fn, arg, cpu_s, wall_s)
@@ -43,6 +44,7 @@ class LocalExecutor:
                     out = run.poll()
                     if out is not None:
                         del running[i]
+                        raise_if_interrupted()  # a child ended by the same Ctrl-C is no result
                         yield i, out
                 if running:
                     wait = max(0.0, min(r.deadline for r in running.values()) - time.perf_counter())
@@ -108,6 +110,7 @@ class DaskExecutor:
 
         futures = {self.client.submit(call_isolated, fn, a, cpu_s, wall_s, pure=False): i for i, a in enumerate(args)}
         for fut in as_completed(futures):
+            raise_if_interrupted()
             i = futures[fut]
             try:
                 yield i, fut.result()

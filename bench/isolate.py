@@ -28,6 +28,7 @@ import pickle
 import resource
 import select
 import signal
+import threading
 import time
 import traceback
 from dataclasses import dataclass
@@ -41,6 +42,16 @@ class Outcome:
     reason: str = ""
     seconds: float = 0.0  # wall
     cpu_seconds: float = float("nan")  # the child's user + system time (and its waited-for children's)
+
+
+#: set by the command line's SIGINT handler; the executors stop at their next step when it is set, even
+#: where the KeyboardInterrupt itself was swallowed (it can arrive inside an at-fork hook of the logging module)
+INTERRUPTED = threading.Event()
+
+
+def raise_if_interrupted() -> None:
+    if INTERRUPTED.is_set():
+        raise KeyboardInterrupt
 
 
 def default_wall_s(cpu_s: float) -> float:
@@ -74,6 +85,7 @@ class Running:
             import faulthandler
 
             faulthandler.disable()  # a crash is reported by the parent, not dumped here
+            signal.signal(signal.SIGINT, signal.SIG_DFL)  # Ctrl-C: the parent stops the run; the child just ends
             try:
                 used = sum(os.times()[:2])  # a forked child starts its count at 0; this is a safeguard
                 soft = max(1, math.ceil(self.cpu_s + used))

@@ -43,6 +43,7 @@ from omnibench.fingerprint import code_fingerprint
 from .cache import Cache, atomic_write_bytes, default_cache_dir, key
 from .evaluate import run_task, split_views
 from .executors import make_executor
+from .isolate import raise_if_interrupted
 
 #: bump when the meaning of a results row or of a rendered dataset changes
 RUNNER_VERSION = "3"
@@ -464,6 +465,7 @@ def run_suite(suite, out_dir, *, quiet: bool = False, jobs: int | None = None, e
                     msg += f": {row['reason']}"
                 log(f"{t['label']}: {msg}")
             stats["calibrations_s"] = time.perf_counter() - t_cal
+            raise_if_interrupted()  # a Ctrl-C during the last task: the run stops here too (resume goes on)
         finally:
             bar.close()
             log.bar = None
