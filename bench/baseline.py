@@ -149,7 +149,12 @@ def compare(new_df, base_df, tol: dict) -> tuple["pd.DataFrame", bool]:
     import pandas as pd
 
     ident = [c for c in _identity(base_df) if c in new_df.columns]
-    new = {tuple(r[c] for c in ident): r for r in new_df.to_dict("records")}
+
+    def run_key(r) -> tuple:  # NaN never equals NaN: identity values compare as text
+        return tuple("nan" if _isnan(r[c]) else (float(r[c]) if isinstance(r[c], (int, float)) else r[c])
+                     for c in ident)
+
+    new = {run_key(r): r for r in new_df.to_dict("records")}
     rows = []
 
     def add(ident_row, metric, base, new_value, verdict, allowed=np.nan, note=""):
@@ -158,7 +163,7 @@ def compare(new_df, base_df, tol: dict) -> tuple["pd.DataFrame", bool]:
 
     seen = set()
     for b in base_df.to_dict("records"):
-        k = tuple(b[c] for c in ident)
+        k = run_key(b)
         seen.add(k)
         n = new.get(k)
         if n is None:

@@ -289,14 +289,9 @@ def main(argv=None) -> int:
     """
     import signal
 
-    from omnibench.bench.isolate import INTERRUPTED
+    from omnibench.bench.isolate import INTERRUPTED, on_sigint
 
     args = build_parser().parse_args(argv)
-
-    def on_sigint(signum, frame):
-        INTERRUPTED.set()
-        raise KeyboardInterrupt
-
     INTERRUPTED.clear()
     previous = signal.signal(signal.SIGINT, on_sigint) if _main_thread() else None
     try:

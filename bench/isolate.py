@@ -49,8 +49,18 @@ class Outcome:
 INTERRUPTED = threading.Event()
 
 
+_FORKING = threading.Event()  # set around os.fork(): its at-fork hooks would swallow (and print) an exception
+
+
 def raise_if_interrupted() -> None:
     if INTERRUPTED.is_set():
+        raise KeyboardInterrupt
+
+
+def on_sigint(signum, frame) -> None:
+    """The command line's SIGINT handler: set :data:`INTERRUPTED`; raise at once unless inside a fork."""
+    INTERRUPTED.set()
+    if not _FORKING.is_set():
         raise KeyboardInterrupt
 
 
@@ -78,7 +88,11 @@ class Running:
         self.wall_s = float(wall_s) if wall_s else default_wall_s(self.cpu_s)
         r, w = os.pipe()
         self.t0 = time.perf_counter()
-        pid = os.fork()
+        _FORKING.set()
+        try:
+            pid = os.fork()
+        finally:
+            _FORKING.clear()
         if pid == 0:  # the child: run, send, leave without cleanup handlers
             os.close(r)
             code = 0
