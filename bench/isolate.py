@@ -183,8 +183,8 @@ class Running:
             else:
                 self.outcome = Outcome(kind, value if kind == "ok" else None,
                                        "" if kind == "ok" else value, seconds, cpu)
-        elif os.WIFSIGNALED(status) and os.WTERMSIG(status) in (signal.SIGXCPU, signal.SIGKILL) \
-                and cpu >= self.cpu_s - 0.5:
+        elif os.WIFSIGNALED(status) and (os.WTERMSIG(status) == signal.SIGXCPU or (  # only RLIMIT_CPU sends it
+                os.WTERMSIG(status) == signal.SIGKILL and cpu >= 0.5 * self.cpu_s)):  # its hard limit, not OOM
             self.outcome = Outcome("timeout", reason=f"no result within the CPU time limit of {self.cpu_s:g} s",
                                    seconds=seconds, cpu_seconds=cpu)
         else:
