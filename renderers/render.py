@@ -165,7 +165,19 @@ def _check_output_folder(out_dir: Path, force: bool) -> list[str] | None:
 
 
 def _replace_own_files(tmp: Path, out_dir: Path, previous: list[str] | None) -> None:
-    """Move the new dataset from ``tmp`` into ``out_dir``: the old dataset's files go, nothing else."""
+    """Move the new dataset from ``tmp`` into ``out_dir``: the old dataset's files go, nothing else.
+
+    ``previous`` None (a folder that is not an omnibench dataset, ``--force``):
+    a file of the new dataset that would overwrite one already there is a
+    ConfigError, before anything is moved.
+    """
+    new_files = [p.relative_to(tmp) for p in sorted(tmp.rglob("*")) if p.is_file()]
+    if previous is None:
+        taken = [str(rel) for rel in new_files if (out_dir / rel).exists()]
+        if taken:
+            raise ConfigError(f"{out_dir}: --force adds the dataset beside the folder's files, but "
+                              f"{', '.join(taken[:3])}{' ...' if len(taken) > 3 else ''} would overwrite one "
+                              "of them; choose an empty or new folder")
     for rel in previous or ():  # the earlier dataset's images (only those it listed)
         p = out_dir / rel
         if p.is_file() and p.resolve().is_relative_to(out_dir):
@@ -173,15 +185,13 @@ def _replace_own_files(tmp: Path, out_dir: Path, previous: list[str] | None) -> 
     old_images = out_dir / "images"
     if old_images.is_dir() and not any(old_images.iterdir()):
         old_images.rmdir()
-    for p in sorted(tmp.rglob("*")):
-        rel = p.relative_to(tmp)
-        if p.is_dir():
-            (out_dir / rel).mkdir(parents=True, exist_ok=True)
-        elif rel.name != "dataset.json":
-            os.replace(p, out_dir / rel)
     if previous is not None:  # a ring image or contact sheet of the old dataset that the new one lacks
         for name in OWN_FILES[1:]:
-            if not (tmp / name).exists() and (out_dir / name).is_file():
+            if Path(name) not in new_files and (out_dir / name).is_file():
                 (out_dir / name).unlink()
+    for rel in new_files:
+        if rel.name != "dataset.json":
+            (out_dir / rel).parent.mkdir(parents=True, exist_ok=True)
+            os.replace(tmp / rel, out_dir / rel)
     os.replace(tmp / "dataset.json", out_dir / "dataset.json")  # last: the folder is the new dataset at once
     shutil.rmtree(tmp, ignore_errors=True)

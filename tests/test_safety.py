@@ -87,6 +87,21 @@ def test_render_over_an_omnibench_dataset_replaces_only_its_own_files(tmp_path, 
     assert sorted(p.name for p in work.iterdir()) == ["a.txt"]
 
 
+def test_render_over_a_dataset_keeps_the_new_datasets_own_files(tmp_path):
+    """The rim ring's image (ring.png, beside images/) of the new render stays; a --force render does not
+    overwrite a file of the user's."""
+    hyper = ROOT / "bench" / "rigs" / "hyper-central.toml"
+    out = tmp_path / "ds"
+    for seed in ("1", "2"):
+        assert main(["render", str(hyper), "--views", "1", "--spp", "1", "--seed", seed, "--out", str(out)]) == 0
+        assert (out / "ring.png").is_file() and len(list((out / "images").glob("*.png"))) == 1
+    mine = tmp_path / "mine"
+    (mine / "images").mkdir(parents=True)
+    (mine / "images" / "0000.png").write_bytes(b"the user's")
+    assert main(["render", str(RIG), "--views", "1", "--spp", "1", "--out", str(mine), "--force"]) == 2
+    assert (mine / "images" / "0000.png").read_bytes() == b"the user's" and not (mine / "dataset.json").exists()
+
+
 def test_rendered_folders_have_the_users_permissions(tmp_path):
     out = tmp_path / "ds"
     assert main(["render", str(RIG), "--views", "2", "--no-images", "--out", str(out)]) == 0
