@@ -116,7 +116,7 @@ def _isnan(x) -> bool:
 
 
 def compare_metric(metric: str, base, new, tol: dict) -> tuple[str, float]:
-    """``(verdict, allowed change)`` of one metric: same, better, worse, new or n/a."""
+    """``(verdict, allowed change)`` of one metric: same, better, worse or new (no value in the baseline)."""
     if _isnan(base) and _isnan(new):
         return "same", 0.0
     if _isnan(base):

@@ -89,6 +89,9 @@ class Cache:
             try:
                 atomic_write_bytes(p, pickle.dumps(value))
             except OSError as e:  # a full disk or a folder gone read-only: the run goes on without the cache
-                self.warn(f"warning: cannot write the cache at {self.root} ({e.strerror or e}): "
-                          "running without it from here on")
-                self.root = None
+                self.disable(f"cannot write it ({e.strerror or e})")
+
+    def disable(self, why: str) -> None:
+        """No cache from here on (every lookup misses), with a warning saying ``why``."""
+        self.warn(f"warning: the cache at {self.root}: {why}: running without the cache from here on")
+        self.root = None

@@ -35,7 +35,7 @@ def split_views(n: int, heldout_fraction: float, seed: int) -> tuple[list[int], 
 #: the sanity gate (:func:`sanity_gate`), the same for every method
 GATE_TRAIN_FLOOR_PX = 10.0  # a training RMSE above max(this, GATE_TRAIN_NOISE_FACTOR x the noise) is no fit
 GATE_TRAIN_NOISE_FACTOR = 20.0
-GATE_HELDOUT_INVALID_FRAC = 0.5  # more held-out corners than this cannot be reprojected (or their view posed)
+GATE_INVALID_FRAC = 0.5  # more training or held-out corners than this cannot be reprojected (or posed)
 GATE_FOCAL_RANGE = (0.01, 100.0)  # |fx|, |fy| within these multiples of the image diagonal
 GATE_CENTRE_MARGIN = 1.0  # (cx, cy) within this many image sizes outside the image
 
@@ -50,7 +50,7 @@ def sanity_gate(row: dict, params: dict, image_size, noise_px: float | None) -> 
       noise_px)``: the observations cannot allow it (``noise_px``: the
       observations' RMS distance to the truth, the noise in points mode and the
       detector's error in images mode; unknown for real images, then the floor);
-    - more than ``GATE_HELDOUT_INVALID_FRAC`` of the training corners the result
+    - more than ``GATE_INVALID_FRAC`` of the training corners the result
       cannot project with its own poses, or of the held-out corners the model
       cannot project or whose view could not be posed;
     - degenerate parameters: a focal length outside ``GATE_FOCAL_RANGE`` times the
@@ -61,9 +61,9 @@ def sanity_gate(row: dict, params: dict, image_size, noise_px: float | None) -> 
     train = row.get("rmse_train_px", np.nan)
     if not np.isfinite(train):
         return "no training corner can be reprojected with the result (non-finite training RMSE)"
-    if row.get("train_invalid_frac", 0.0) > GATE_HELDOUT_INVALID_FRAC:
+    if row.get("train_invalid_frac", 0.0) > GATE_INVALID_FRAC:
         return (f"{100 * row['train_invalid_frac']:.0f} % of the training corners cannot be reprojected with the "
-                f"result's own poses (limit {100 * GATE_HELDOUT_INVALID_FRAC:.0f} %)")
+                f"result's own poses (limit {100 * GATE_INVALID_FRAC:.0f} %)")
     noise = noise_px if noise_px is not None and np.isfinite(noise_px) else 0.0
     limit = max(GATE_TRAIN_FLOOR_PX, GATE_TRAIN_NOISE_FACTOR * noise)
     if train > limit:
@@ -72,9 +72,9 @@ def sanity_gate(row: dict, params: dict, image_size, noise_px: float | None) -> 
                 f"{noise:.3g} px RMS from the truth))")
     if row.get("views_heldout", 0):
         frac = row.get("heldout_invalid_frac", 0.0)
-        if frac > GATE_HELDOUT_INVALID_FRAC or not np.isfinite(row.get("rmse_heldout_px", np.nan)):
+        if frac > GATE_INVALID_FRAC or not np.isfinite(row.get("rmse_heldout_px", np.nan)):
             return (f"{100 * frac:.0f} % of the held-out corners cannot be reprojected (the model cannot project "
-                    f"them or their view could not be posed; limit {100 * GATE_HELDOUT_INVALID_FRAC:.0f} %)")
+                    f"them or their view could not be posed; limit {100 * GATE_INVALID_FRAC:.0f} %)")
     diag = float(np.hypot(w, h))
     for name in ("fx", "fy"):
         f = params.get(name)

@@ -116,26 +116,30 @@ class _Log:
         self.f.close()
 
 
-def _dataset_key(entry, target, s, pose, seed, images) -> str:
+def _dataset_key(entry, target, s, pose, seed, images, codes: dict) -> str:
+    """``codes``: the renderer's fingerprint by (rig class, target class), filled once per suite run."""
     import importlib.metadata as md
 
     try:
         mitsuba_version = md.version("mitsuba")
     except md.PackageNotFoundError:
         mitsuba_version = "absent"
-    code = code_fingerprint(entry.rig, target, modules=DATASET_CODE)
+    classes = (type(entry.rig), type(target))
+    if classes not in codes:
+        codes[classes] = code_fingerprint(*classes, modules=DATASET_CODE)
+    code = codes[classes]
     return key("dataset", RENDER_VERSION, code, __version__, mitsuba_version, entry.rig.to_dict(), target.spec,
                pose, s["views"], s["spp"], seed, images, s["render"])
 
 
-def method_code(cls, instance) -> str:
+def method_code(method) -> str:
     """The code identity of a method: its classes' import closure, the evaluation's, and what it runs.
 
     A method that runs code the import closure cannot see (``external``: a
     command) says what that is with ``code_identity()``.
     """
-    extra = instance.code_identity() if hasattr(instance, "code_identity") else ""
-    return key(code_fingerprint(cls, type(instance), modules=CALIBRATION_CODE), extra)
+    extra = method.code_identity() if hasattr(method, "code_identity") else ""
+    return key(code_fingerprint(method, modules=CALIBRATION_CODE), extra)
 
 
 def prepare_datasets(suite, out_dir: Path, cache: Cache, log) -> list[dict]:
@@ -144,6 +148,7 @@ def prepare_datasets(suite, out_dir: Path, cache: Cache, log) -> list[dict]:
     from omnibench.renderers.targets import load_target
 
     s = suite.spec
+    codes: dict = {}  # the renderer's code fingerprint by (rig class, target class)
     need_images = {e.name: any(o["mode"] == "images" for o in (e.observations or suite.observations))
                    for e in suite.rigs}
     out = []
@@ -157,7 +162,7 @@ def prepare_datasets(suite, out_dir: Path, cache: Cache, log) -> list[dict]:
                 continue
             seed = derived_seed(s["seed"], entry.name, rep, "dataset")
             target = load_target(entry.target or suite.target)
-            k = _dataset_key(entry, target, s, suite.pose, seed, need_images[entry.name])
+            k = _dataset_key(entry, target, s, suite.pose, seed, need_images[entry.name], codes)
             folder = cache.dataset_dir(k) or link
             if link.is_symlink():  # a run folder of an older version linked its datasets into the cache
                 link.unlink()
@@ -174,9 +179,8 @@ def prepare_datasets(suite, out_dir: Path, cache: Cache, log) -> list[dict]:
                 except OSError as e:
                     if folder == link:
                         raise
-                    log(f"warning: cannot write the dataset into the cache at {cache.root} ({e.strerror or e}): "
-                        "running without the cache from here on")
-                    cache.root, folder = None, link
+                    cache.disable(f"cannot write the dataset into it ({e.strerror or e})")
+                    folder = link
                     render(folder)
                 log(f"[{entry.name} rep {rep}] rendered {s['views']} views in {time.perf_counter() - t0:.1f} s")
             if folder != link:
@@ -268,14 +272,16 @@ def plan_tasks(suite, datasets: list[dict], cache: Cache, log) -> list[dict]:
                     unavailable[mspec["kind"]] = cls.unavailable() if hasattr(cls, "unavailable") else None
                 absent = unavailable[mspec["kind"]]
                 if name not in codes:
-                    codes[name] = method_code(cls, inst)
-                for split, k, j, train_ids, held_ids in _splits(suite, name, inst, entry, rep, len(ds.views), train, held):
+                    codes[name] = method_code(inst)
+                splits = _splits(suite, name, inst, entry, rep, len(ds.views), train, held)
+                for split, k, j, train_ids, held_ids in splits:
                     tasks.append({
                         "task_id": key("task", suite.name, entry.name, rep, oi, name, split, k, j),
                         "ident": {**ident, "split": split, "cv_train_views": k, "cv_subset": j,
                                   "train_view_ids": json.dumps([int(i) for i in train_ids])},
-                        "calib_key": key("calib", RUNNER_VERSION, obs_key, train_ids, held_ids, name, mspec, getattr(cls, "version", "1"),
-                                         codes[name], lib_versions, diff_here and split == "main"),
+                        "calib_key": key("calib", RUNNER_VERSION, obs_key, train_ids, held_ids, name, mspec,
+                                         getattr(cls, "version", "1"), codes[name], lib_versions,
+                                         diff_here and split == "main"),
                         "skip": (f"needs {', '.join(missing)}, which this rig or target cannot supply" if missing
                                  else unusable or absent or None),
                         "payload": {"method": mspec["kind"], "method_kwargs": mspec["kwargs"],
@@ -360,12 +366,9 @@ def check_run_folder(out_dir: Path, suite, resume: bool) -> None:
     """
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError(f"--out {out_dir}: exists and is not a folder; choose another --out")
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        probe = tempfile.NamedTemporaryFile(dir=out_dir, prefix=".omnibench-probe-", delete=True)
-        probe.close()
-    except OSError as e:
-        raise ConfigError(f"--out {out_dir}: cannot write there ({e.strerror or e})") from None
+    cannot = _cannot_write(out_dir)
+    if cannot:
+        raise ConfigError(f"--out {out_dir}: cannot write there ({cannot})")
     made_by = out_dir / "suite.toml"
     if resume and made_by.is_file():
         old = hashlib.sha256(made_by.read_bytes()).hexdigest()
@@ -378,16 +381,21 @@ def check_run_folder(out_dir: Path, suite, resume: bool) -> None:
 
 def usable_cache_root(root: Path | None, log) -> Path | None:
     """``root`` when the cache can be written there; else None, with a warning (the run goes on without it)."""
-    if root is None:
+    cannot = _cannot_write(root) if root is not None else None
+    if cannot:
+        log(f"warning: the cache folder {root} cannot be written ({cannot}): running without the cache")
         return None
+    return root
+
+
+def _cannot_write(folder: Path) -> str | None:
+    """Why no file can be made in ``folder`` (made if missing), or None."""
     try:
-        root.mkdir(parents=True, exist_ok=True)
-        probe = tempfile.NamedTemporaryFile(dir=root, prefix=".omnibench-probe-", delete=True)
-        probe.close()
-        return root
-    except OSError as e:
-        log(f"warning: the cache folder {root} cannot be written ({e.strerror or e}): running without the cache")
+        folder.mkdir(parents=True, exist_ok=True)
+        tempfile.NamedTemporaryFile(dir=folder, prefix=".omnibench-probe-", delete=True).close()
         return None
+    except OSError as e:
+        return str(e.strerror or e)
 
 
 def run_suite(suite, out_dir, *, quiet: bool = False, jobs: int | None = None, executor: str = "local",

@@ -63,39 +63,26 @@ def _strip_docstrings(tree: ast.AST) -> ast.AST:
     return tree
 
 
-def _parsed(path: Path) -> tuple[str, tuple[str, ...]]:
-    """(normalised source digest, package modules it names) of one file (parsed once per content)."""
+_PARSED: dict[tuple[Path, str, str | None], tuple[str, tuple[str, ...]]] = {}
+
+
+def _parsed(path: Path, name: str | None = None) -> tuple[str, tuple[str, ...]]:
+    """(normalised source digest, package modules it names) of the file of module ``name``.
+
+    Parsed once per content; ``name`` (None: only the digest is wanted)
+    resolves its relative imports.
+    """
     data = path.read_bytes()
-    return _parsed_bytes(path, hashlib.sha256(data).hexdigest(), data)
+    k = (path, hashlib.sha256(data).hexdigest(), name)
+    if k not in _PARSED:
+        tree = ast.parse(data.decode("utf-8"), filename=str(path))
+        names = _named_modules(tree, path, name) if name is not None else set()
+        digest = hashlib.sha256(ast.dump(_strip_docstrings(tree), include_attributes=False).encode()).hexdigest()
+        _PARSED[k] = (digest, tuple(sorted(names)))
+    return _PARSED[k]
 
 
-_PARSED: dict[tuple[Path, str], tuple[str, tuple[str, ...]]] = {}
-
-
-def _parsed_bytes(path: Path, raw_digest: str, data: bytes) -> tuple[str, tuple[str, ...]]:
-    hit = _PARSED.get((path, raw_digest))
-    if hit is not None:
-        return hit
-    tree = ast.parse(data.decode("utf-8"), filename=str(path))
-    names = _named_modules(tree, path)
-    digest = hashlib.sha256(ast.dump(_strip_docstrings(tree), include_attributes=False).encode()).hexdigest()
-    _PARSED[(path, raw_digest)] = out = (digest, tuple(sorted(names)))
-    return out
-
-
-def _module_name(path: Path) -> str | None:
-    """The dotted name of a package file (from the import system, so it follows package-dir mappings)."""
-    for name, p in _KNOWN.items():
-        if p == path:
-            return name
-    return None
-
-
-_KNOWN: dict[str, Path] = {}
-
-
-def _named_modules(tree: ast.AST, path: Path) -> set[str]:
-    me = _module_name(path) or ""
+def _named_modules(tree: ast.AST, path: Path, me: str) -> set[str]:
     package = me if path.name == "__init__.py" else me.rpartition(".")[0]
     out: set[str] = set()
     for node in ast.walk(tree):
@@ -122,8 +109,8 @@ def _named_modules(tree: ast.AST, path: Path) -> set[str]:
     return {n for n in out if n == PACKAGE or n.startswith(PACKAGE + ".")}
 
 
-def closure(*modules: str) -> dict[str, Path]:
-    """Every package module reachable from ``modules`` by imports: ``{dotted name: file}``."""
+def _walk(*modules: str) -> dict[str, tuple[Path, str]]:
+    """``{dotted name: (file, normalised digest)}`` of every package module reachable from ``modules``."""
     todo, seen = list(modules), {}
     while todo:
         name = todo.pop()
@@ -132,17 +119,22 @@ def closure(*modules: str) -> dict[str, Path]:
         path = module_file(name)
         if path is None:
             continue
-        seen[name] = path
-        _KNOWN[name] = path
-        todo.extend(_parsed(path)[1])
+        digest, named = _parsed(path, name)
+        seen[name] = (path, digest)
+        todo.extend(named)
     return dict(sorted(seen.items()))
+
+
+def closure(*modules: str) -> dict[str, Path]:
+    """Every package module reachable from ``modules`` by imports: ``{dotted name: file}``."""
+    return {name: path for name, (path, _) in _walk(*modules).items()}
 
 
 def fingerprint(*modules: str) -> str:
     """SHA-256 (hex, 24 chars) of the normalised source of the closure of ``modules``."""
     h = hashlib.sha256()
-    for name, path in closure(*modules).items():
-        h.update(name.encode() + b"\0" + _parsed(path)[0].encode() + b"\n")
+    for name, (_, digest) in _walk(*modules).items():
+        h.update(name.encode() + b"\0" + digest.encode() + b"\n")
     return h.hexdigest()[:24]
 
 
