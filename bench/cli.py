@@ -151,7 +151,7 @@ def _cmd_methods(args) -> int:
     from omnibench.methods import METHODS
 
     for name, cls in METHODS.items():
-        needs = f" (needs {', '.join(cls.needs)})" if getattr(cls, "needs", ()) else ""
+        needs = f" (needs {', '.join(cls.needs)})" if cls.needs else ""
         print(f"{name:22s} {cls.model:16s} {cls.description}{needs}")
     return 0
 
@@ -192,7 +192,13 @@ def build_parser() -> argparse.ArgumentParser:
         "run calibrators on the same images, report against the truth.",
     )
     sub = p.add_subparsers(dest="command", required=True)
+    for add in (_add_render_parser, _add_run_parser, _add_baseline_parser, _add_check_parser, _add_perf_parser,
+                _add_report_parser, _add_listing_parsers, _add_room_parsers):
+        add(sub)
+    return p
 
+
+def _add_render_parser(sub) -> None:
     r = sub.add_parser("render", help="render a dataset folder (images + exact ground truth) for a rig file",
                        description="Sample board poses covering the rig's field of view, render them with "
                        "Mitsuba and write an omnibench.dataset/1 folder (images/*.png, dataset.json).")
@@ -206,6 +212,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write into a non-empty folder that holds no omnibench dataset (nothing is deleted)")
     r.set_defaults(func=_cmd_render)
 
+
+def _add_run_parser(sub) -> None:
     r = sub.add_parser("run", help="run a suite: render, calibrate, evaluate, write results and report",
                        description="Run every rig x method x observation mode x repetition of a suite file; "
                        "write OUT/results.parquet, OUT/results.csv and OUT/report.md.")
@@ -214,6 +222,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_options(r)
     r.set_defaults(func=_cmd_run)
 
+
+def _add_baseline_parser(sub) -> None:
     r = sub.add_parser("baseline", help="run a suite and record its results as a regression baseline",
                        description="Run SUITE (every calibration run anew; renders and observations may "
                        "come from the cache) and write each run's status and checked metrics, with the "
@@ -223,6 +233,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_check_options(r)
     r.set_defaults(func=_cmd_baseline)
 
+
+def _add_check_parser(sub) -> None:
     r = sub.add_parser("check", help="re-run a suite and fail when a run got worse than its baseline",
                        description="Re-run SUITE (every calibration run anew) and compare each run with "
                        "the baseline: status and failure reason, training and held-out RMSE, ray-angle, "
@@ -238,6 +250,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_check_options(r)
     r.set_defaults(func=_cmd_check)
 
+
+def _add_perf_parser(sub) -> None:
     r = sub.add_parser("perf", help="measure render and calibration times, and their growth with views",
                        description="Print, in one run: render time per view per rig, calibration time per "
                        "method on a fixed dataset, and the time ratio when the views double (20 -> 40 -> 80).")
@@ -248,26 +262,31 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", help="also write the tables as CSV files into this folder")
     r.set_defaults(func=_cmd_perf)
 
+
+def _add_report_parser(sub) -> None:
     r = sub.add_parser("report", help="write report.md and plots from a results folder",
                        description="Read RESULTS/results.parquet and write report.md and PNG plots.")
     r.add_argument("results", help="folder holding results.parquet")
     r.add_argument("--out", help="where to write (default: the results folder)")
     r.set_defaults(func=_cmd_report)
 
+
+def _add_listing_parsers(sub) -> None:
+    """``rigs``, ``methods``, ``metrics``: the registries, one line per entry."""
     r = sub.add_parser("rigs", help="list rig kinds (name, description)",
                        description="List the registered rig kinds, one line each.")
     r.add_argument("--fields", action="store_true", help="also list each kind's fields with defaults and units")
     r.set_defaults(func=_cmd_rigs)
-
     r = sub.add_parser("methods", help="list calibration methods (name, model, description)",
                        description="List the registered calibration methods, one line each.")
     r.set_defaults(func=_cmd_methods)
-
     r = sub.add_parser("metrics", help="list the metrics of a results table with units",
                        description="List every metric column with its unit and definition.")
     r.set_defaults(func=_cmd_metrics)
 
-    # subcommands that live with their room (each module: add_parsers(sub))
+
+def _add_room_parsers(sub) -> None:
+    """Subcommands that live with their room (each module: ``add_parsers(sub)``); a room not installed has none."""
     import importlib
 
     for module in ("omnibench.interop.cli",):
@@ -278,7 +297,6 @@ def build_parser() -> argparse.ArgumentParser:
                 continue  # that room is not installed
             raise
         mod.add_parsers(sub)
-    return p
 
 
 def main(argv=None) -> int:
@@ -301,12 +319,12 @@ def main(argv=None) -> int:
         return 2
     except KeyboardInterrupt:
         resume = ""
-        if getattr(args, "command", "") == "run":
+        if args.command == "run":
             resume = f"; resume with: omnibench run {args.suite} --out {args.out} --resume"
         print(f"omnibench: interrupted{resume}", file=sys.stderr)
         return 130
     except OSError as e:
-        where = f" {e.filename}" if getattr(e, "filename", None) else ""
+        where = f" {e.filename}" if e.filename else ""
         print(f"omnibench: error: cannot write or read{where}: {e.strerror or e}", file=sys.stderr)
         return 1
     finally:

@@ -125,6 +125,29 @@ def evaluate(method, train_obs, heldout_obs, equivalent: dict, rays: dict | None
     e_train, n_train_invalid = reprojection_errors(cal, used, cal.T_cam_target)
     row["rmse_train_px"] = rmse_px(e_train)
     row["train_invalid_frac"] = n_train_invalid / max(len(e_train), 1)
+    _heldout_metrics(row, cal, heldout_obs, rays, maps)
+    row.update(parameter_errors(cal.model, cal.params, equivalent))
+    row["params"] = json.dumps(cal.params)
+    if len(cal.params) <= 16:  # one column per parameter; generic models (splined) only in "params"
+        for k, val in cal.params.items():
+            row[f"p_{k}"] = val
+    row["info"] = json.dumps(cal.info, default=str)
+    gate = sanity_gate(row, cal.params, train_obs.image_size, noise_px)
+    if gate is not None:
+        note = cal.info.get("gate_note")  # the method's own explanation of a poor result, if it has one
+        row["status"], row["reason"] = "failed", "sanity gate: " + gate + (f"; {note}" if note else "") \
+            + (f"; {row['reason']}" if row["reason"] else "")
+        return row
+    if diff:
+        row.update(_halves_diff(method, train_obs, rays, maps))
+    return row
+
+
+def _heldout_metrics(row: dict, cal, heldout_obs, rays: dict | None, maps: bool) -> None:
+    """The held-out columns of ``row`` (each view posed with the intrinsics fixed) and the ray-angle ones.
+
+    A view that cannot be posed counts its corners as invalid, and ``row["reason"]`` names it.
+    """
     poses, pose_failures = {}, []
     for v in heldout_obs.views:
         try:
@@ -142,13 +165,7 @@ def evaluate(method, train_obs, heldout_obs, equivalent: dict, rays: dict | None
         k += len(v)
     row["heldout_view_rmse_px"] = json.dumps(per_view)
     if maps:
-        res = []
-        for v in posed:
-            q_hat, valid = cal.project_view(poses[v.view], v.object_points)
-            d = np.where(valid[:, None], q_hat - v.image_points, np.nan)
-            res += [[round(float(a), 2), round(float(b), 2), round(float(c), 5), round(float(e), 5)]
-                    for (a, b), (c, e) in zip(v.image_points, d)]
-        row["heldout_residuals"] = json.dumps(res)
+        row["heldout_residuals"] = _residual_vectors(cal, posed, poses)
     if rays is not None:
         ra = ray_angle_errors(cal, rays["q"], rays["v"], per_pixel=maps)
         if maps:
@@ -163,21 +180,17 @@ def evaluate(method, train_obs, heldout_obs, equivalent: dict, rays: dict | None
     if pose_failures:
         row["reason"] = (f"{len(pose_failures)} of {len(heldout_obs.views)} held-out views could not be posed "
                          "(their corners count as invalid): " + "; ".join(pose_failures))
-    row.update(parameter_errors(cal.model, cal.params, equivalent))
-    row["params"] = json.dumps(cal.params)
-    if len(cal.params) <= 16:  # one column per parameter; generic models (splined) only in "params"
-        for k, val in cal.params.items():
-            row[f"p_{k}"] = val
-    row["info"] = json.dumps(cal.info, default=str)
-    gate = sanity_gate(row, cal.params, train_obs.image_size, noise_px)
-    if gate is not None:
-        note = cal.info.get("gate_note")  # the method's own explanation of a poor result, if it has one
-        row["status"], row["reason"] = "failed", "sanity gate: " + gate + (f"; {note}" if note else "") \
-            + (f"; {row['reason']}" if row["reason"] else "")
-        return row
-    if diff:
-        row.update(_halves_diff(method, train_obs, rays, maps))
-    return row
+
+
+def _residual_vectors(cal, posed, poses) -> str:
+    """JSON ``[[u, v, du, dv], ...]`` (px) of the held-out corners, for the report's residual figure."""
+    res = []
+    for v in posed:
+        q_hat, valid = cal.project_view(poses[v.view], v.object_points)
+        d = np.where(valid[:, None], q_hat - v.image_points, np.nan)
+        res += [[round(float(a), 2), round(float(b), 2), round(float(c), 5), round(float(e), 5)]
+                for (a, b), (c, e) in zip(v.image_points, d)]
+    return json.dumps(res)
 
 
 def _halves_diff(method, train_obs, rays, maps: bool = False) -> dict:

@@ -88,24 +88,34 @@ def rays_per_second(spp: int, repeats: int) -> list[dict]:
 def seconds_per_view(spp: int, n_views: int) -> list[dict]:
     from omnibench.bench.suite import load_rig_file
     from omnibench.renderers.poses import PoseSampler
-    from omnibench.renderers.scene import TargetScene
     from omnibench.renderers.targets import Chessboard
 
     rows, board = [], Chessboard()
     for f in sorted(glob.glob(str(ROOT / "rigs" / "*.toml"))):
         _, rig = load_rig_file(f)
         poses = PoseSampler(rig, board).sample(n_views + 1, np.random.default_rng(0))
-        with TargetScene(rig, board, spp=spp) as scene:
-            t0 = time.perf_counter()
-            scene.render(poses[0])
-            first = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            for i, T in enumerate(poses[1:], 1):
-                scene.render(T, seed=i)
-            steady = (time.perf_counter() - t0) / n_views
+        first, steady = first_and_steady_render_s(rig, board, poses, spp)
         rows.append({"rig": Path(f).stem, "kind": rig.kind, "size": f"{rig.width}x{rig.height}", "spp": spp,
                      "first_view_s": first, "s_per_view": steady})
     return rows
+
+
+def first_and_steady_render_s(rig, board, poses, spp: int) -> tuple[float, float]:
+    """Seconds of the first render of ``poses[0]`` (it compiles the kernel) and per view of the rest.
+
+    The rest are rendered with seeds 1, 2, ...; with one pose the second number is 0.
+    """
+    from omnibench.renderers.scene import TargetScene
+
+    with TargetScene(rig, board, spp=spp) as scene:
+        t0 = time.perf_counter()
+        scene.render(poses[0])
+        first = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        for i, T in enumerate(poses[1:], 1):
+            scene.render(T, seed=i)
+        steady = (time.perf_counter() - t0) / max(len(poses) - 1, 1)
+    return first, steady
 
 
 def projection_throughput(n_points: int) -> list[dict]:

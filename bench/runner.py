@@ -138,8 +138,7 @@ def method_code(method) -> str:
     A method that runs code the import closure cannot see (``external``: a
     command) says what that is with ``code_identity()``.
     """
-    extra = method.code_identity() if hasattr(method, "code_identity") else ""
-    return key(code_fingerprint(method, modules=CALIBRATION_CODE), extra)
+    return key(code_fingerprint(method, modules=CALIBRATION_CODE), method.code_identity())
 
 
 def prepare_datasets(suite, out_dir: Path, cache: Cache, log) -> list[dict]:
@@ -216,83 +215,107 @@ def link_dataset(src: Path, dst: Path) -> None:
 
 
 def plan_tasks(suite, datasets: list[dict], cache: Cache, log) -> list[dict]:
-    """Observations (cached) and one task per dataset x observation mode x method."""
-    from omnibench.methods import METHODS
-    from omnibench.methods.base import build_method
-
-    s = suite.spec
+    """Observations (cached) and one task per dataset x observation mode x method (x split)."""
     env = environment()
     lib_versions = {k: env[k] for k in ("omnibench_version", "numpy_version", "scipy_version", "opencv_version")}
-    tasks = []
-    unavailable: dict[str, str | None] = {}
     observe_code = code_fingerprint(modules=OBSERVE_CODE)
-    codes: dict[str, str] = {}
+    methods = _configured_methods(suite)
+    tasks = []
     for d in datasets:
         entry, rep, ds = d["entry"], d["rep"], d["dataset"]
         rays = _true_rays(entry, ds)
-        train, held = split_views(len(ds.views), s["heldout_fraction"], derived_seed(s["seed"], entry.name, rep, "split"))
-        diff_here = s["projection_diff"] and (not s["projection_diff_rigs"] or entry.name in s["projection_diff_rigs"])
+        train, held = split_views(len(ds.views), suite.spec["heldout_fraction"],
+                                  derived_seed(suite.spec["seed"], entry.name, rep, "split"))
         for oi, o in enumerate(entry.observations or suite.observations):
-            obs_seed = derived_seed(s["seed"], entry.name, rep, "noise", oi)
-            obs_key = key("obs", OBSERVE_VERSION, observe_code, d["key"], o, obs_seed)
-            cached = cache.get_pickle("observations", obs_key)
-            if cached is None:
-                t0 = time.perf_counter()
-                obs = observe(ds, o["mode"], o["sigma_px"], seed=obs_seed)
-                cached = (obs, observation_rmse_px(obs, ds))
-                cache.put_pickle("observations", obs_key, cached)
-                if o["mode"] == "images":
-                    log(f"[{entry.name} rep {rep}] detected corners in {len(obs.views)}/{len(ds.views)} views "
-                        f"in {time.perf_counter() - t0:.1f} s")
-            obs, obs_rmse = cached
-            for name in suite.methods:
-                mspec = suite.method_specs.get(name, {"kind": name, "kwargs": {}})
-                cls = METHODS.get(mspec["kind"])
-                inst = build_method(cls, {"kind": mspec["kind"], **mspec["kwargs"]})
-                model = inst.model
-                sweep = entry.sweep or {}
-                ident = {
-                    "suite": suite.name, "rig": entry.name, "rig_kind": entry.kind,
-                    "central": entry.central, "method": name, "model": model,
-                    "obs_mode": o["mode"], "sigma_px": o["sigma_px"], "repetition": rep,
-                    "seed": s["seed"], "dataset_seed": d["seed"], "views": len(ds.views),
-                    "target_kind": ds.target.get("kind", "chessboard"),
-                    "views_dropped": len(obs.dropped), "obs_rmse_px": obs_rmse,
-                    "rig_fov_deg": rays["fov_deg"] if rays else np.nan,
-                    "image_w": ds.image_size[0], "image_h": ds.image_size[1],
-                    "sweep": sweep.get("name", ""), "sweep_field": sweep.get("field", ""),
-                    "sweep_value": json.dumps(sweep.get("value")) if sweep else "",
-                    "method_solver": getattr(cls, "solver", ""), "method_criterion": getattr(cls, "criterion", ""),
-                    "split": "main", "cv_train_views": len(train), "cv_subset": 0,
-                }
-                missing = [n for n in getattr(cls, "needs", ()) if n not in obs.priors]
-                # a prior can be present and still unusable (jeng-tsai on a paraboloid): the method says why
-                unusable = None if missing or not hasattr(cls, "priors_unusable") else cls.priors_unusable(obs.priors)
-                if mspec["kind"] not in unavailable:  # e.g. mrcal not installed: asked once per method
-                    unavailable[mspec["kind"]] = cls.unavailable() if hasattr(cls, "unavailable") else None
-                absent = unavailable[mspec["kind"]]
-                if name not in codes:
-                    codes[name] = method_code(inst)
-                splits = _splits(suite, name, inst, entry, rep, len(ds.views), train, held)
-                for split, k, j, train_ids, held_ids in splits:
-                    tasks.append({
-                        "task_id": key("task", suite.name, entry.name, rep, oi, name, split, k, j),
-                        "ident": {**ident, "split": split, "cv_train_views": k, "cv_subset": j,
-                                  "train_view_ids": json.dumps([int(i) for i in train_ids])},
-                        "calib_key": key("calib", RUNNER_VERSION, obs_key, train_ids, held_ids, name, mspec,
-                                         getattr(cls, "version", "1"), codes[name], lib_versions,
-                                         diff_here and split == "main"),
-                        "skip": (f"needs {', '.join(missing)}, which this rig or target cannot supply" if missing
-                                 else unusable or absent or None),
-                        "payload": {"method": mspec["kind"], "method_kwargs": mspec["kwargs"],
-                                    "train": obs.subset(train_ids), "heldout": obs.subset(held_ids),
-                                    "equivalent": ds.equivalent, "rays": rays, "maps": split == "main",
-                                    "noise_px": obs_rmse,
-                                    "diff": split == "main" and diff_here},
-                        "label": f"[{entry.name} rep {rep}] {o['mode']} sigma={o['sigma_px']} {name}"
-                                 + (f" cv {k} views #{j}" if split == "crossval" else ""),
-                    })
+            obs_key, obs, obs_rmse = _cached_observations(suite, d, oi, o, observe_code, cache, log)
+            for name, (method_config, method, code) in methods.items():
+                ident = _task_identity(suite, d, o, obs, obs_rmse, rays, name, method, len(train))
+                context = {"dataset": d, "obs_index": oi, "obs_mode": o, "obs_key": obs_key, "obs": obs,
+                           "obs_rmse": obs_rmse, "rays": rays, "lib_versions": lib_versions}
+                tasks += _method_tasks(suite, context, name, method_config, method, code, ident, train, held)
     _warn_large(tasks, suite, log)
+    return tasks
+
+
+def _configured_methods(suite) -> dict[str, tuple[dict, object, str]]:
+    """Per method name of the suite: its configuration (``{"kind", "kwargs"}``), an instance and its code
+    identity (:func:`method_code`)."""
+    from omnibench.methods import METHODS
+    from omnibench.methods.base import build_method
+
+    out = {}
+    for name in suite.methods:
+        method_config = suite.method_specs.get(name, {"kind": name, "kwargs": {}})
+        cls = METHODS.get(method_config["kind"])
+        method = build_method(cls, {"kind": method_config["kind"], **method_config["kwargs"]})
+        out[name] = (method_config, method, method_code(method))
+    return out
+
+
+def _cached_observations(suite, d: dict, oi: int, o: dict, observe_code: str, cache: Cache, log):
+    """``(key, observations, their RMS distance to the truth)`` of dataset ``d`` in observation mode ``o``."""
+    entry, rep, ds = d["entry"], d["rep"], d["dataset"]
+    obs_seed = derived_seed(suite.spec["seed"], entry.name, rep, "noise", oi)
+    obs_key = key("obs", OBSERVE_VERSION, observe_code, d["key"], o, obs_seed)
+    cached = cache.get_pickle("observations", obs_key)
+    if cached is None:
+        t0 = time.perf_counter()
+        obs = observe(ds, o["mode"], o["sigma_px"], seed=obs_seed)
+        cached = (obs, observation_rmse_px(obs, ds))
+        cache.put_pickle("observations", obs_key, cached)
+        if o["mode"] == "images":
+            log(f"[{entry.name} rep {rep}] detected corners in {len(obs.views)}/{len(ds.views)} views "
+                f"in {time.perf_counter() - t0:.1f} s")
+    obs, obs_rmse = cached
+    return obs_key, obs, obs_rmse
+
+
+def _task_identity(suite, d: dict, o: dict, obs, obs_rmse: float, rays, name: str, method, n_train: int) -> dict:
+    """The columns that say which run a row is (its main split; the splits overwrite theirs)."""
+    entry, ds = d["entry"], d["dataset"]
+    sweep = entry.sweep or {}
+    return {
+        "suite": suite.name, "rig": entry.name, "rig_kind": entry.kind,
+        "central": entry.central, "method": name, "model": method.model,
+        "obs_mode": o["mode"], "sigma_px": o["sigma_px"], "repetition": d["rep"],
+        "seed": suite.spec["seed"], "dataset_seed": d["seed"], "views": len(ds.views),
+        "target_kind": ds.target.get("kind", "chessboard"),
+        "views_dropped": len(obs.dropped), "obs_rmse_px": obs_rmse,
+        "rig_fov_deg": rays["fov_deg"] if rays else np.nan,
+        "image_w": ds.image_size[0], "image_h": ds.image_size[1],
+        "sweep": sweep.get("name", ""), "sweep_field": sweep.get("field", ""),
+        "sweep_value": json.dumps(sweep.get("value")) if sweep else "",
+        "method_solver": method.solver, "method_criterion": method.criterion,
+        "split": "main", "cv_train_views": n_train, "cv_subset": 0,
+    }
+
+
+def _method_tasks(suite, context: dict, name: str, method_config: dict, method, code: str, ident: dict,
+                  train: list[int], held: list[int]) -> list[dict]:
+    """The tasks of one method on one dataset's observations: the main split and the cross-validation."""
+    s = suite.spec
+    d, oi, o, obs = context["dataset"], context["obs_index"], context["obs_mode"], context["obs"]
+    entry, rep, ds = d["entry"], d["rep"], d["dataset"]
+    diff_here = s["projection_diff"] and (not s["projection_diff_rigs"] or entry.name in s["projection_diff_rigs"])
+    # a prior can be missing or present and unusable (jeng-tsai on a paraboloid), or a peer not installed
+    skip = method.skip(obs.priors)
+    tasks = []
+    for split, k, j, train_ids, held_ids in _splits(suite, name, method, entry, rep, len(ds.views), train, held):
+        tasks.append({
+            "task_id": key("task", suite.name, entry.name, rep, oi, name, split, k, j),
+            "ident": {**ident, "split": split, "cv_train_views": k, "cv_subset": j,
+                      "train_view_ids": json.dumps([int(i) for i in train_ids])},
+            "calib_key": key("calib", RUNNER_VERSION, context["obs_key"], train_ids, held_ids, name, method_config,
+                             method.version, code, context["lib_versions"], diff_here and split == "main"),
+            "skip": skip or None,
+            "payload": {"method": method_config["kind"], "method_kwargs": method_config["kwargs"],
+                        "train": obs.subset(train_ids), "heldout": obs.subset(held_ids),
+                        "equivalent": ds.equivalent, "rays": context["rays"], "maps": split == "main",
+                        "noise_px": context["obs_rmse"],
+                        "diff": split == "main" and diff_here},
+            "label": f"[{entry.name} rep {rep}] {o['mode']} sigma={o['sigma_px']} {name}"
+                     + (f" cv {k} views #{j}" if split == "crossval" else ""),
+        })
     return tasks
 
 
@@ -323,7 +346,7 @@ def _splits(suite, name: str, method, entry, rep: int, n: int, train: list[int],
     if (not cv["enabled"] or (cv["rigs"] and entry.name not in cv["rigs"])
             or (cv["methods"] and name not in cv["methods"])):
         return
-    lo = max(cv["min_views"] or getattr(method, "min_views", 1), 1)
+    lo = max(cv["min_views"] or method.min_views, 1)
     for k in range(n, lo - 1, -1):
         if k == 1:  # single-image calibration (Gasparini et al. Fig. 4c): every view once, in order
             for j in range(n):
@@ -407,22 +430,15 @@ def run_suite(suite, out_dir, *, quiet: bool = False, jobs: int | None = None, e
     False: renders and observations come from the cache, calibrations are all
     run (``omnibench check`` and ``baseline``: the code under test must run).
     """
-    import pandas as pd
-    from tqdm import tqdm
-
     out_dir = Path(out_dir)
-    check_run_folder(out_dir, suite, resume)
-    tasks_dir = out_dir / "tasks"
-    if tasks_dir.exists() and not resume:
-        shutil.rmtree(tasks_dir)  # the folder's own task files (check_run_folder: it is a run folder)
-    tasks_dir.mkdir(exist_ok=True)
+    tasks_dir = _open_run_folder(out_dir, suite, resume)
     log = _Log(out_dir / "run.log", quiet)
     root = (Path(cache_dir) if cache_dir else default_cache_dir()) if use_cache else None
     cache = Cache(usable_cache_root(root, log), off=() if cache_calibrations else ("calibrations",), warn=log)
     t_start = time.perf_counter()
     log(f"suite {suite.name} ({suite.path}), sha256 {suite.sha256[:12]}, cache {cache.root or 'off'}")
     atomic_write_bytes(out_dir / "suite.toml", suite.text.encode())  # the report shows what ran
-    env = environment()
+    run = {"suite": suite, "env": environment(), "tasks_dir": tasks_dir, "cache": cache, "log": log}
     stats = {}
     ex = None
     try:
@@ -431,69 +447,104 @@ def run_suite(suite, out_dir, *, quiet: bool = False, jobs: int | None = None, e
         stats["datasets_s"] = time.perf_counter() - t_start
         tasks = plan_tasks(suite, datasets, cache, log)
         stats["planned_s"] = time.perf_counter() - t_start
-        rows: dict[str, dict] = {}
-        todo = []
-        for t in tasks:
-            done = tasks_dir / f"{t['task_id']}.json"
-            if resume and done.is_file():
-                rows[t["task_id"]] = json.loads(done.read_text())
-                continue
-            if t["skip"]:
-                result = {"status": "skipped", "reason": t["skip"]}
-            else:
-                result = cache.get_pickle("calibrations", t["calib_key"])
-                if result is None:
-                    todo.append(t)
-                    continue
-                result = {**result, "from_cache": True}
-            rows[t["task_id"]] = _finish(t, result, env, suite, tasks_dir)
-        if resume and rows:
-            log(f"resume: {len(rows)} of {len(tasks)} tasks already done or cached")
-        failures = 0
-        # a progress bar only on a terminal: in a log file its redraws are noise (the task lines remain)
-        bar = tqdm(total=len(todo), disable=quiet or not todo or not sys.stderr.isatty(), file=sys.stderr,
-                   unit="task", desc=f"{suite.name}: calibrations")
-        log.bar = bar
-        try:
-            t_cal = time.perf_counter()
-            for i, outcome in ex.map(run_task, [t["payload"] for t in todo], suite.spec["timeout_s"],
-                                     suite.spec["wall_timeout_s"] or None):
-                t = todo[i]
-                result = {**_row_from_outcome(outcome), "from_cache": False}
-                if result["status"] in ("ok", "failed") and outcome.status == "ok":
-                    cache.put_pickle("calibrations", t["calib_key"], result)  # deterministic outcomes only
-                rows[t["task_id"]] = row = _finish(t, result, env, suite, tasks_dir)
-                failures += row["status"] != "ok"
-                bar.update(1)
-                bar.set_postfix(failed=failures)
-                msg = row["status"]
-                if row["status"] == "ok":
-                    msg += f" train {row['rmse_train_px']:.3g} px, held-out {row['rmse_heldout_px']:.3g} px"
-                else:
-                    msg += f": {row['reason']}"
-                log(f"{t['label']}: {msg}")
-            stats["calibrations_s"] = time.perf_counter() - t_cal
-            raise_if_interrupted()  # a Ctrl-C during the last task: the run stops here too (resume goes on)
-        finally:
-            bar.close()
-            log.bar = None
+        rows, todo = _rows_known_without_running(run, tasks, resume)
+        stats["calibrations_s"] = _run_calibrations(run, ex, todo, rows, quiet)
         stats["calibrations_run"] = len(todo)
-        df = pd.DataFrame([rows[t["task_id"]] for t in tasks])
-        stats["wall_s"] = time.perf_counter() - t_start
-        stats["cache_hits"], stats["cache_misses"] = dict(cache.hits), dict(cache.misses)
-        df.attrs.update(stats)
-        write_results(df, out_dir)
-        if suite.spec.get("unwarp", {}).get("rig"):  # Jeng and Tsai's Figs. 12-13 from the rows just written
-            from .unwarp_step import run_unwarp
-
-            run_unwarp(suite, df, out_dir, log)
-        log(f"done: {len(df)} rows, {len(todo)} calibrations run, wall {stats['wall_s']:.1f} s; "
-            f"cache hits {cache.hits}, misses {cache.misses}")
-        return df
+        return _write_table(run, out_dir, tasks, rows, stats, t_start)
     finally:
         if ex is not None:
             ex.close()
         log.close()
+
+
+def _open_run_folder(out_dir: Path, suite, resume: bool) -> Path:
+    """Check ``out_dir`` (:func:`check_run_folder`) and return its ``tasks/`` folder, emptied unless resuming."""
+    check_run_folder(out_dir, suite, resume)
+    tasks_dir = out_dir / "tasks"
+    if tasks_dir.exists() and not resume:
+        shutil.rmtree(tasks_dir)  # the folder's own task files (check_run_folder: it is a run folder)
+    tasks_dir.mkdir(exist_ok=True)
+    return tasks_dir
+
+
+def _rows_known_without_running(run: dict, tasks: list[dict], resume: bool) -> tuple[dict[str, dict], list[dict]]:
+    """Rows by task id of the tasks already done (``resume``), skipped or cached; and the tasks to run."""
+    rows: dict[str, dict] = {}
+    todo = []
+    for t in tasks:
+        done = run["tasks_dir"] / f"{t['task_id']}.json"
+        if resume and done.is_file():
+            rows[t["task_id"]] = json.loads(done.read_text())
+            continue
+        if t["skip"]:
+            result = {"status": "skipped", "reason": t["skip"]}
+        else:
+            result = run["cache"].get_pickle("calibrations", t["calib_key"])
+            if result is None:
+                todo.append(t)
+                continue
+            result = {**result, "from_cache": True}
+        rows[t["task_id"]] = _finish(t, result, run["env"], run["suite"], run["tasks_dir"])
+    if resume and rows:
+        run["log"](f"resume: {len(rows)} of {len(tasks)} tasks already done or cached")
+    return rows, todo
+
+
+def _run_calibrations(run: dict, ex, todo: list[dict], rows: dict[str, dict], quiet: bool) -> float:
+    """Run the tasks ``todo`` on the executor, each row into ``rows`` as it finishes; the seconds taken."""
+    from tqdm import tqdm
+
+    suite, cache, log = run["suite"], run["cache"], run["log"]
+    failures = 0
+    # a progress bar only on a terminal: in a log file its redraws are noise (the task lines remain)
+    bar = tqdm(total=len(todo), disable=quiet or not todo or not sys.stderr.isatty(), file=sys.stderr,
+               unit="task", desc=f"{suite.name}: calibrations")
+    log.bar = bar
+    try:
+        t_cal = time.perf_counter()
+        for i, outcome in ex.map(run_task, [t["payload"] for t in todo], suite.spec["timeout_s"],
+                                 suite.spec["wall_timeout_s"] or None):
+            t = todo[i]
+            result = {**_row_from_outcome(outcome), "from_cache": False}
+            if result["status"] in ("ok", "failed") and outcome.status == "ok":
+                cache.put_pickle("calibrations", t["calib_key"], result)  # deterministic outcomes only
+            rows[t["task_id"]] = row = _finish(t, result, run["env"], suite, run["tasks_dir"])
+            failures += row["status"] != "ok"
+            bar.update(1)
+            bar.set_postfix(failed=failures)
+            log(f"{t['label']}: {_outcome_line(row)}")
+        seconds = time.perf_counter() - t_cal
+        raise_if_interrupted()  # a Ctrl-C during the last task: the run stops here too (resume goes on)
+        return seconds
+    finally:
+        bar.close()
+        log.bar = None
+
+
+def _outcome_line(row: dict) -> str:
+    """The log's account of one finished task."""
+    if row["status"] == "ok":
+        return f"ok train {row['rmse_train_px']:.3g} px, held-out {row['rmse_heldout_px']:.3g} px"
+    return f"{row['status']}: {row['reason']}"
+
+
+def _write_table(run: dict, out_dir: Path, tasks: list[dict], rows: dict[str, dict], stats: dict, t_start: float):
+    """The results table, in task order, written to ``out_dir`` (and the unwarping step where asked)."""
+    import pandas as pd
+
+    suite, cache, log = run["suite"], run["cache"], run["log"]
+    df = pd.DataFrame([rows[t["task_id"]] for t in tasks])
+    stats["wall_s"] = time.perf_counter() - t_start
+    stats["cache_hits"], stats["cache_misses"] = dict(cache.hits), dict(cache.misses)
+    df.attrs.update(stats)
+    write_results(df, out_dir)
+    if suite.spec.get("unwarp", {}).get("rig"):  # Jeng and Tsai's Figs. 12-13 from the rows just written
+        from .unwarp_step import run_unwarp
+
+        run_unwarp(suite, df, out_dir, log)
+    log(f"done: {len(df)} rows, {stats['calibrations_run']} calibrations run, wall {stats['wall_s']:.1f} s; "
+        f"cache hits {cache.hits}, misses {cache.misses}")
+    return df
 
 
 def _finish(task: dict, result: dict, env: dict, suite, tasks_dir: Path) -> dict:

@@ -128,30 +128,6 @@ UNWARP_FIELDS = {
     "side_centre_depth_m": Field(1.0, "side-view centre, this far below the mirror", "m"),
 }
 SUITE_FIELDS["unwarp"] = UNWARP_FIELDS
-
-
-def _check_unwarp(spec: dict, rigs: list, methods: list[str], observations: list[dict], path, text: str) -> None:
-    """``[suite.unwarp]``: its rig, methods and observation mode must be the suite's own."""
-    u = spec["unwarp"]
-    if not u["rig"]:
-        return
-    built = [r.name for r in rigs if r.rig is not None]
-    if u["rig"] not in built:
-        e = ConfigError(f"suite.unwarp.rig: unknown rig {u['rig']!r}; valid: {', '.join(built) or 'none'}", "rig")
-        raise _located(e, path, text, hint=f'"{u["rig"]}"')
-    for n in ([u["noncentral"]] if u["noncentral"] else []) + list(u["central"]):
-        if n not in methods:
-            e = ConfigError(f"suite.unwarp: unknown method {n!r} (not in suite.methods); valid: {', '.join(methods)}",
-                            "central")
-            raise _located(e, path, text, hint=f'"{n}"')
-    modes = sorted({o["mode"] for o in observations})
-    if u["obs_mode"] not in modes:
-        e = ConfigError(f"suite.unwarp.obs_mode: {u['obs_mode']!r} is not a suite observation mode; "
-                        f"valid: {', '.join(modes)}", "obs_mode")
-        raise _located(e, path, text, hint="obs_mode")
-    for k in ("spp", "view_width", "view_height"):
-        if u[k] < 1:
-            raise _located(ConfigError(f"suite.unwarp.{k} must be at least 1", k), path, text)
 OBS_FIELDS = {
     "mode": Field("points", "observation mode", choices=MODES),
     "sigma_px": Field(0.0, "per-axis Gaussian noise on q_true (points mode)", "px", minimum=0.0),
@@ -279,34 +255,45 @@ def _sweep_entries(sweeps: list, path, text: str) -> list[RigEntry]:
     """
     out = []
     base = Path(path).parent if path else Path.cwd()
-    for i, sw in enumerate(sweeps):
-        bad = sorted(set(sw) - set(SWEEP_KEYS))
-        if bad:
-            raise _located(ConfigError(f"unknown field sweeps[{i}].{bad[0]}; valid: {', '.join(SWEEP_KEYS)}", bad[0]),
-                           path, text)
-        for k in ("name", "field", "values"):
-            if k not in sw:
-                raise _located(ConfigError(f"sweeps[{i}] needs '{k}'", "sweeps"), path, text, hint="[[sweeps]]")
-        if ("file" in sw) == ("rig" in sw):
-            raise _located(ConfigError(f"sweeps[{i}] needs exactly one of 'file' or a [sweeps.rig] table", "name"),
-                           path, text, hint=f'"{sw["name"]}"')
-        table = load_rig_file(base / sw["file"])[0] if "file" in sw else sw["rig"]
-        noise = sw["field"] == "sigma_px"
-        for value in sw["values"]:
+    for i, sweep in enumerate(sweeps):
+        _check_sweep_keys(i, sweep, path, text)
+        base_table = load_rig_file(base / sweep["file"])[0] if "file" in sweep else sweep["rig"]
+        noise = sweep["field"] == "sigma_px"
+        for value in sweep["values"]:
             if noise and not (isinstance(value, (int, float)) and value >= 0):
-                raise _located(ConfigError(f"sweeps[{i}] ({sw['name']}): sigma_px values are numbers >= 0, "
+                raise _located(ConfigError(f"sweeps[{i}] ({sweep['name']}): sigma_px values are numbers >= 0, "
                                            f"got {value!r}", "values"), path, text, hint="values")
-            t = table if noise else _set_dotted(table, sw["field"], value)
+            rig_table = base_table if noise else _set_dotted(base_table, sweep["field"], value)
             try:
-                rig = load_rig(t)
+                rig = load_rig(rig_table)
             except ConfigError as e:
-                raise _located(e, path, text, hint=sw["field"].split(".")[-1]) from None
-            label = ",".join(f"{x:g}" for x in value) if isinstance(value, list) else f"{value:g}" \
-                if isinstance(value, (int, float)) else str(value)
-            name = f"{sw['name']}:{sw['field'].split('.')[-1]}={label}"
-            out.append(RigEntry(name, t, rig, sweep={"name": sw["name"], "field": sw["field"], "value": value},
+                raise _located(e, path, text, hint=sweep["field"].split(".")[-1]) from None
+            name = f"{sweep['name']}:{sweep['field'].split('.')[-1]}={_value_label(value)}"
+            out.append(RigEntry(name, rig_table, rig,
+                                sweep={"name": sweep["name"], "field": sweep["field"], "value": value},
                                 observations=[{"mode": "points", "sigma_px": float(value)}] if noise else None))
     return out
+
+
+def _check_sweep_keys(i: int, sweep: dict, path, text: str) -> None:
+    """``[[sweeps]]`` entry ``i`` has only known keys, the required ones, and exactly one base rig."""
+    bad = sorted(set(sweep) - set(SWEEP_KEYS))
+    if bad:
+        raise _located(ConfigError(f"unknown field sweeps[{i}].{bad[0]}; valid: {', '.join(SWEEP_KEYS)}", bad[0]),
+                       path, text)
+    for k in ("name", "field", "values"):
+        if k not in sweep:
+            raise _located(ConfigError(f"sweeps[{i}] needs '{k}'", "sweeps"), path, text, hint="[[sweeps]]")
+    if ("file" in sweep) == ("rig" in sweep):
+        raise _located(ConfigError(f"sweeps[{i}] needs exactly one of 'file' or a [sweeps.rig] table", "name"),
+                       path, text, hint=f'"{sweep["name"]}"')
+
+
+def _value_label(value) -> str:
+    """A swept value as it appears in the rig's name: ``0.003,0,0`` for a list, ``0.5`` for a number."""
+    if isinstance(value, list):
+        return ",".join(f"{x:g}" for x in value)
+    return f"{value:g}" if isinstance(value, (int, float)) else str(value)
 
 
 def _parse_check(table: dict, path, text: str) -> dict:
@@ -361,136 +348,13 @@ def load_suite(path) -> Suite:
 
 
 def parse_suite(doc: dict, text: str, path) -> Suite:
-    from omnibench.methods import METHODS
-    from omnibench.methods.base import build_method
-
-    unknown = sorted(set(doc) - {"suite", "target", "pose", "rigs", "sweeps", "check", "methods"})
-    if unknown:
-        e = ConfigError(f"unknown table [{unknown[0]}]; valid: check, methods, pose, rigs, suite, sweeps, target",
-                        unknown[0])
-        raise _located(e, path, text, hint=f"[{unknown[0]}")
-    try:
-        spec = fill_spec(SUITE_FIELDS, doc.get("suite", {}), prefix="suite.")
-        spec["render"] = realism_spec(spec["render"])
-        target = load_target(doc.get("target", {})).spec
-        pose = fill_spec(POSE_FIELDS, doc.get("pose", {}), prefix="pose.")
-    except ConfigError as e:
-        raise _located(e, path, text) from None
-    for key, lo in (("views", 2), ("repetitions", 1), ("spp", 1)):
-        if spec[key] < lo:
-            raise _located(ConfigError(f"suite.{key} must be at least {lo}", key), path, text)
-    if not 0 <= spec["heldout_fraction"] < 1:
-        raise _located(ConfigError("suite.heldout_fraction must be in [0, 1)", "heldout_fraction"), path, text)
-
-    methods = list(spec["methods"])
-    method_specs = {}
-    # a [[methods]] table's name may be listed in suite.methods too (it then keeps its place there)
-    configured = {t.get("name") for t in doc.get("methods", []) if isinstance(t, dict)}
-    for name in methods:
-        if name in configured:
-            continue
-        try:
-            METHODS.get(name)
-        except ConfigError as e:
-            if configured - {None}:
-                e = ConfigError(f"{e}; or a [[methods]] table's name: {', '.join(sorted(configured - {None}))}",
-                                e.field)
-            raise _located(e, path, text, hint=f'"{name}"') from None
-        method_specs[name] = {"kind": name, "kwargs": {}}
-    for i, table in enumerate(doc.get("methods", [])):
-        # a configured method: {name = "...", kind = "external", ...the kind's fields}
-        kind = table.get("kind") if isinstance(table, dict) else None
-        if not kind or "name" not in table:
-            raise _located(ConfigError(f"methods[{i}] needs 'name' and 'kind'", "methods"), path, text,
-                           hint="[[methods]]")
-        try:
-            build_method(METHODS.get(kind), dict(table))  # validated now, built again in the task
-        except ConfigError as e:
-            raise _located(e, path, text, hint=f'"{table["name"]}"' if e.field in (None, "kind") else None) from None
-        if table["name"] in method_specs:
-            raise _located(ConfigError(f"two methods are named {table['name']!r}", "name"), path, text,
-                           hint=f'"{table["name"]}"')
-        if table["name"] not in methods:
-            methods.append(table["name"])
-        method_specs[table["name"]] = {"kind": kind, "kwargs": {k: v for k, v in table.items() if k != "kind"}}
-    if not methods:
-        raise _located(ConfigError("suite.methods lists no method (and there is no [[methods]] table)", "methods"),
-                       path, text)
-
-    observations = []
-    if not spec["observations"]:
-        raise _located(ConfigError("suite.observations lists no observation mode", "observations"), path, text)
-    for obs in spec["observations"]:
-        try:
-            observations.append(fill_spec(OBS_FIELDS, obs, prefix="suite.observations."))
-        except ConfigError as e:
-            hint = f'"{obs.get("mode")}"' if isinstance(obs, dict) and "mode" in str(e) else None
-            raise _located(e, path, text, hint=hint) from None
-
-    rigs = []
-    entries = doc.get("rigs", [])
-    if not entries and not doc.get("sweeps"):
-        raise _located(ConfigError("the suite lists no [[rigs]]", "rigs"), path, text, hint="[suite]")
-    for i, entry in enumerate(entries):
-        bad = sorted(set(entry) - set(RIG_ENTRY_KEYS))
-        if bad:
-            e = ConfigError(f"unknown field rigs[{i}].{bad[0]}; valid: {', '.join(RIG_ENTRY_KEYS)}", bad[0])
-            raise _located(e, path, text)
-        name = entry.get("name", f"rig{i}")
-        if sum(k in entry for k in ("file", "rig", "dataset")) != 1:
-            e = ConfigError(f"rigs[{i}] ({name}) needs exactly one of 'file', 'dataset' or a [rigs.rig] table", "name")
-            raise _located(e, path, text, hint=f'"{name}"')
-        base = Path(path).parent if path else Path.cwd()
-        own_target = None
-        if "target" in entry:
-            try:
-                own_target = load_target(entry["target"]).spec
-            except ConfigError as e:
-                raise _located(e, path, text, hint=f'"{name}"') from None
-        if "dataset" in entry:
-            from omnibench.dataset import load_dataset
-
-            if own_target is not None:
-                e = ConfigError(f"rigs[{i}] ({name}): a dataset folder brings its own target; drop [rigs.target]",
-                                "target")
-                raise _located(e, path, text, hint=f'"{name}"')
-
-            try:
-                ds = load_dataset(base / entry["dataset"])
-            except ConfigError as e:
-                raise _located(e, path, text, hint=f'"{entry["dataset"]}"') from None
-            table = {**ds.rig, "central": ds.meta.get("central")}
-            if any(r.name == name for r in rigs):
-                raise _located(ConfigError(f"two rigs are named {name!r}", "name"), path, text, hint=f'"{name}"')
-            rigs.append(RigEntry(name, table, None, ds.root))
-            continue
-        if "file" in entry:
-            table, rig = load_rig_file(base / entry["file"])
-        else:
-            table = entry["rig"]
-            try:
-                rig = load_rig(table)
-            except ConfigError as e:
-                raise _located(e, path, text, hint=_kind_hint(e, table)) from None
-        if any(r.name == name for r in rigs):
-            raise _located(ConfigError(f"two rigs are named {name!r}", "name"), path, text, hint=f'"{name}"')
-        rigs.append(RigEntry(name, table, rig, target=own_target))
-    for entry in _sweep_entries(doc.get("sweeps", []), path, text):
-        if any(r.name == entry.name for r in rigs):
-            raise _located(ConfigError(f"two rigs are named {entry.name!r}", "name"), path, text)
-        rigs.append(entry)
-
-    for n in spec["projection_diff_rigs"]:
-        if n not in [r.name for r in rigs]:
-            e = ConfigError(f"suite.projection_diff_rigs: unknown rig {n!r}; valid: "
-                            f"{', '.join(r.name for r in rigs)}", "projection_diff_rigs")
-            raise _located(e, path, text, hint=f'"{n}"')
-    cv = spec["crossval"]
-    for what, valid in (("rigs", [r.name for r in rigs]), ("methods", methods)):
-        for n in cv[what]:
-            if n not in valid:
-                e = ConfigError(f"suite.crossval.{what}: unknown name {n!r}; valid: {', '.join(valid)}", what)
-                raise _located(e, path, text, hint=f'"{n}"')
+    """The suite of a parsed TOML ``doc``, validated completely; ``text`` (the file) locates errors."""
+    _check_tables(doc, path, text)
+    spec, target, pose = _suite_tables(doc, path, text)
+    methods, method_specs = _suite_methods(doc, spec, path, text)
+    observations = _observation_modes(spec, path, text)
+    rigs = _rig_entries(doc, path, text)
+    _check_rig_and_method_filters(spec, rigs, methods, path, text)
     _check_unwarp(spec, rigs, methods, observations, path, text)
     check = _parse_check(doc.get("check", {}), path, text)
     return Suite(
@@ -506,3 +370,215 @@ def parse_suite(doc: dict, text: str, path) -> Suite:
         methods=methods,
         sha256=hashlib.sha256(text.encode()).hexdigest(),
     )
+
+
+SUITE_TABLES = ("check", "methods", "pose", "rigs", "suite", "sweeps", "target")
+
+
+def _check_tables(doc: dict, path, text: str) -> None:
+    unknown = sorted(set(doc) - set(SUITE_TABLES))
+    if unknown:
+        e = ConfigError(f"unknown table [{unknown[0]}]; valid: {', '.join(SUITE_TABLES)}", unknown[0])
+        raise _located(e, path, text, hint=f"[{unknown[0]}")
+
+
+def _suite_tables(doc: dict, path, text: str) -> tuple[dict, dict, dict]:
+    """``[suite]``, ``[target]`` and ``[pose]`` with their defaults filled, and the suite's bounds checked."""
+    try:
+        spec = fill_spec(SUITE_FIELDS, doc.get("suite", {}), prefix="suite.")
+        spec["render"] = realism_spec(spec["render"])
+        target = load_target(doc.get("target", {})).spec
+        pose = fill_spec(POSE_FIELDS, doc.get("pose", {}), prefix="pose.")
+    except ConfigError as e:
+        raise _located(e, path, text) from None
+    for key, lo in (("views", 2), ("repetitions", 1), ("spp", 1)):
+        if spec[key] < lo:
+            raise _located(ConfigError(f"suite.{key} must be at least {lo}", key), path, text)
+    if not 0 <= spec["heldout_fraction"] < 1:
+        raise _located(ConfigError("suite.heldout_fraction must be in [0, 1)", "heldout_fraction"), path, text)
+    return spec, target, pose
+
+
+def _suite_methods(doc: dict, spec: dict, path, text: str) -> tuple[list[str], dict]:
+    """The method names in run order, and ``{name: {"kind", "kwargs"}}`` for each.
+
+    ``suite.methods`` names registered methods or ``[[methods]]`` tables; a
+    table's name that ``suite.methods`` does not list runs after the listed ones.
+    """
+    methods = list(spec["methods"])
+    configured = {t.get("name") for t in doc.get("methods", []) if isinstance(t, dict)}
+    method_specs = _listed_methods(methods, configured, path, text)
+    for i, table in enumerate(doc.get("methods", [])):
+        name, kind = _configured_method(i, table, path, text)
+        if name in method_specs:
+            raise _located(ConfigError(f"two methods are named {name!r}", "name"), path, text, hint=f'"{name}"')
+        if name not in methods:
+            methods.append(name)
+        method_specs[name] = {"kind": kind, "kwargs": {k: v for k, v in table.items() if k != "kind"}}
+    if not methods:
+        raise _located(ConfigError("suite.methods lists no method (and there is no [[methods]] table)", "methods"),
+                       path, text)
+    return methods, method_specs
+
+
+def _listed_methods(methods: list[str], configured: set, path, text: str) -> dict:
+    """``{name: {"kind": name, "kwargs": {}}}`` for each registered method of ``suite.methods``.
+
+    A name of a ``[[methods]]`` table (in ``configured``) is left to that table.
+    """
+    from omnibench.methods import METHODS
+
+    method_specs = {}
+    for name in methods:
+        if name in configured:
+            continue
+        try:
+            METHODS.get(name)
+        except ConfigError as e:
+            if configured - {None}:
+                e = ConfigError(f"{e}; or a [[methods]] table's name: {', '.join(sorted(configured - {None}))}",
+                                e.field)
+            raise _located(e, path, text, hint=f'"{name}"') from None
+        method_specs[name] = {"kind": name, "kwargs": {}}
+    return method_specs
+
+
+def _configured_method(i: int, table, path, text: str) -> tuple[str, str]:
+    """The name and kind of ``[[methods]]`` table ``i`` (``{name, kind, ...the kind's fields}``), validated."""
+    from omnibench.methods import METHODS
+    from omnibench.methods.base import build_method
+
+    kind = table.get("kind") if isinstance(table, dict) else None
+    if not kind or "name" not in table:
+        raise _located(ConfigError(f"methods[{i}] needs 'name' and 'kind'", "methods"), path, text,
+                       hint="[[methods]]")
+    try:
+        build_method(METHODS.get(kind), dict(table))  # validated now, built again in the task
+    except ConfigError as e:
+        raise _located(e, path, text, hint=f'"{table["name"]}"' if e.field in (None, "kind") else None) from None
+    return table["name"], kind
+
+
+def _observation_modes(spec: dict, path, text: str) -> list[dict]:
+    """``suite.observations`` with each entry's defaults filled; at least one."""
+    if not spec["observations"]:
+        raise _located(ConfigError("suite.observations lists no observation mode", "observations"), path, text)
+    observations = []
+    for obs in spec["observations"]:
+        try:
+            observations.append(fill_spec(OBS_FIELDS, obs, prefix="suite.observations."))
+        except ConfigError as e:
+            hint = f'"{obs.get("mode")}"' if isinstance(obs, dict) and "mode" in str(e) else None
+            raise _located(e, path, text, hint=hint) from None
+    return observations
+
+
+def _rig_entries(doc: dict, path, text: str) -> list[RigEntry]:
+    """The ``[[rigs]]`` entries, then the rigs of the ``[[sweeps]]``; names are unique."""
+    entries = doc.get("rigs", [])
+    if not entries and not doc.get("sweeps"):
+        raise _located(ConfigError("the suite lists no [[rigs]]", "rigs"), path, text, hint="[suite]")
+    base = Path(path).parent if path else Path.cwd()
+    rigs: list[RigEntry] = []
+    for i, entry in enumerate(entries):
+        rig = _rig_entry(i, entry, base, path, text)
+        _append_unique(rigs, rig, path, text, hint=f'"{rig.name}"')
+    for rig in _sweep_entries(doc.get("sweeps", []), path, text):
+        # no hint: a generated name is not in the file, the error points at the first name
+        _append_unique(rigs, rig, path, text, hint=None)
+    return rigs
+
+
+def _append_unique(rigs: list[RigEntry], rig: RigEntry, path, text: str, hint: str | None) -> None:
+    if any(r.name == rig.name for r in rigs):
+        raise _located(ConfigError(f"two rigs are named {rig.name!r}", "name"), path, text, hint=hint)
+    rigs.append(rig)
+
+
+def _rig_entry(i: int, entry: dict, base: Path, path, text: str) -> RigEntry:
+    """``[[rigs]]`` entry ``i``: a rig file, an inline ``[rigs.rig]`` table or a dataset folder.
+
+    Relative paths are relative to ``base``, the suite file's folder.
+    """
+    bad = sorted(set(entry) - set(RIG_ENTRY_KEYS))
+    if bad:
+        e = ConfigError(f"unknown field rigs[{i}].{bad[0]}; valid: {', '.join(RIG_ENTRY_KEYS)}", bad[0])
+        raise _located(e, path, text)
+    name = entry.get("name", f"rig{i}")
+    if sum(k in entry for k in ("file", "rig", "dataset")) != 1:
+        e = ConfigError(f"rigs[{i}] ({name}) needs exactly one of 'file', 'dataset' or a [rigs.rig] table", "name")
+        raise _located(e, path, text, hint=f'"{name}"')
+    own_target = None
+    if "target" in entry:
+        try:
+            own_target = load_target(entry["target"]).spec
+        except ConfigError as e:
+            raise _located(e, path, text, hint=f'"{name}"') from None
+    if "dataset" in entry:
+        if own_target is not None:
+            e = ConfigError(f"rigs[{i}] ({name}): a dataset folder brings its own target; drop [rigs.target]",
+                            "target")
+            raise _located(e, path, text, hint=f'"{name}"')
+        return _dataset_entry(name, base / entry["dataset"], entry["dataset"], path, text)
+    if "file" in entry:
+        table, rig = load_rig_file(base / entry["file"])
+    else:
+        table = entry["rig"]
+        try:
+            rig = load_rig(table)
+        except ConfigError as e:
+            raise _located(e, path, text, hint=_kind_hint(e, table)) from None
+    return RigEntry(name, table, rig, target=own_target)
+
+
+def _dataset_entry(name: str, folder: Path, as_written: str, path, text: str) -> RigEntry:
+    """A ``[[rigs]]`` entry of an existing dataset folder (``dataset = as_written``), used as it is."""
+    from omnibench.dataset import load_dataset
+
+    try:
+        ds = load_dataset(folder)
+    except ConfigError as e:
+        raise _located(e, path, text, hint=f'"{as_written}"') from None
+    table = {**ds.rig, "central": ds.meta.get("central")}
+    return RigEntry(name, table, None, ds.root)
+
+
+def _check_rig_and_method_filters(spec: dict, rigs: list[RigEntry], methods: list[str], path, text: str) -> None:
+    """``suite.projection_diff_rigs`` and ``[suite.crossval]``'s rigs and methods name the suite's own."""
+    rig_names = [r.name for r in rigs]
+    for n in spec["projection_diff_rigs"]:
+        if n not in rig_names:
+            e = ConfigError(f"suite.projection_diff_rigs: unknown rig {n!r}; valid: {', '.join(rig_names)}",
+                            "projection_diff_rigs")
+            raise _located(e, path, text, hint=f'"{n}"')
+    cv = spec["crossval"]
+    for what, valid in (("rigs", rig_names), ("methods", methods)):
+        for n in cv[what]:
+            if n not in valid:
+                e = ConfigError(f"suite.crossval.{what}: unknown name {n!r}; valid: {', '.join(valid)}", what)
+                raise _located(e, path, text, hint=f'"{n}"')
+
+
+def _check_unwarp(spec: dict, rigs: list, methods: list[str], observations: list[dict], path, text: str) -> None:
+    """``[suite.unwarp]``: its rig, methods and observation mode must be the suite's own."""
+    unwarp = spec["unwarp"]
+    if not unwarp["rig"]:
+        return
+    built = [r.name for r in rigs if r.rig is not None]
+    if unwarp["rig"] not in built:
+        e = ConfigError(f"suite.unwarp.rig: unknown rig {unwarp['rig']!r}; valid: {', '.join(built) or 'none'}",
+                        "rig")
+        raise _located(e, path, text, hint=f'"{unwarp["rig"]}"')
+    for n in ([unwarp["noncentral"]] if unwarp["noncentral"] else []) + list(unwarp["central"]):
+        if n not in methods:
+            e = ConfigError(f"suite.unwarp: unknown method {n!r} (not in suite.methods); valid: {', '.join(methods)}",
+                            "central")
+            raise _located(e, path, text, hint=f'"{n}"')
+    modes = sorted({o["mode"] for o in observations})
+    if unwarp["obs_mode"] not in modes:
+        e = ConfigError(f"suite.unwarp.obs_mode: {unwarp['obs_mode']!r} is not a suite observation mode; "
+                        f"valid: {', '.join(modes)}", "obs_mode")
+        raise _located(e, path, text, hint="obs_mode")
+    for k in ("spp", "view_width", "view_height"):
+        if unwarp[k] < 1:
+            raise _located(ConfigError(f"suite.unwarp.{k} must be at least 1", k), path, text)

@@ -4,7 +4,7 @@ After the calibrations, :func:`run_unwarp` renders the pseudo scene
 (:mod:`omnibench.renderers.jeng_tsai_scene`) once through the suite's rig,
 rebuilds the named calibrations from their main-split results rows, unwarps
 the top view and the four side views of the paper's section 5.1 with each
-(``methods/jeng_tsai_2008.py``: :func:`top_view`, :func:`side_view`,
+(:mod:`omnibench.bench.unwarp_views`: :func:`top_view`, :func:`side_view`,
 :func:`unwarp`) and with the rig's true geometry, and writes::
 
     OUT/unwarp/omni.png              the rendered omni-image (linear radiance, 8 bit)
@@ -89,7 +89,7 @@ def paper_views(spec: dict) -> dict[str, np.ndarray]:
     0-0.5 pi (mirror frame x-y); their windows are centred
     ``side_centre_depth_m`` below the mirror.
     """
-    from omnibench.methods.jeng_tsai_2008 import side_view, top_view
+    from .unwarp_views import side_view, top_view
 
     shape = (spec["view_height"], spec["view_width"])
     views = {"top": top_view(spec["ground_depth_m"], spec["top_size_m"], shape)}
@@ -273,7 +273,7 @@ def run_unwarp(suite, df, out_dir, log=print) -> dict:
     """Render, unwarp and measure (see the module docstring); returns the ``unwarp.json`` document."""
     import cv2
 
-    from omnibench.methods.jeng_tsai_2008 import unwarp
+    from .unwarp_views import unwarp
     from omnibench.renderers.jeng_tsai_scene import PseudoScene, render_pseudo_scene
     from omnibench.renderers.scene import to_uint8
 

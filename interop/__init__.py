@@ -1,7 +1,9 @@
-"""Real image sets and the calibration ecosystem: ingest, detect, export, import.
+"""Real image sets and the calibration ecosystem: ingest, export, import.
 
-- :mod:`.detect`: the chessboard detector for real omnidirectional images
-  (lens-circle mask, contrast normalisation, polar unwarping, corner checks).
+The chessboard detector for real omnidirectional images (lens-circle mask,
+contrast normalisation, perspective patches, corner checks) lives in the
+detection room: :mod:`omnibench.detect.real_chessboard`.
+
 - :mod:`.ingest`: a folder of real images (plus, optionally, a toolbox's
   ``corners.json``) to an ``omnibench.dataset/1`` folder with ``"real": true``.
 - :mod:`.export`: a dataset to Kalibr-, OCamCalib- and CSV-style folders.

@@ -20,15 +20,16 @@ def _cmd_ingest(args) -> int:
                   detect=not args.no_detect, q_obs_source=args.q_obs, camera=args.camera,
                   copy_images=args.copy_images, log=say)
     block = json.loads(path.read_text())["ingest"]
-    s, skipped = block["detection"], block.get("skipped_images") or []
-    line = f"wrote {path}: {s['images']} images"
+    detection, skipped = block["detection"], block.get("skipped_images") or []
+    line = f"wrote {path}: {detection['images']} images"
     if skipped:
         line += f" ({len(skipped)} unreadable skipped: {', '.join(x['image'] for x in skipped)})"
-    if s["detected"] is not None:
-        line += f", omnibench detected the board in {s['detected']} ({100 * s['detected_fraction']:.0f} %)"
-    if s["rms_to_toolbox_px"] is not None:
-        line += (f"; {s['corners_compared']} corners, {s['rms_to_toolbox_px']:.3f} px RMS "
-                 f"(median {s['median_to_toolbox_px']:.3f} px) from the toolbox's")
+    if detection["detected"] is not None:
+        line += (f", omnibench detected the board in {detection['detected']} "
+                 f"({100 * detection['detected_fraction']:.0f} %)")
+    if detection["rms_to_toolbox_px"] is not None:
+        line += (f"; {detection['corners_compared']} corners, {detection['rms_to_toolbox_px']:.3f} px RMS "
+                 f"(median {detection['median_to_toolbox_px']:.3f} px) from the toolbox's")
     print(line)
     return 0
 

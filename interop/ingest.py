@@ -10,7 +10,7 @@ point into ``../shared/real`` instead of copying the images) and ``q_obs``:
 - ``q_obs``: the observed corners the ``corners`` observation mode uses, one
   ``[u, v]`` or ``null`` per target point: the toolbox's corners when a
   corner file is given (``q_obs_source = "toolbox"``, the default then),
-  otherwise omnibench's own detection (:func:`omnibench.interop.detect.detect_real`);
+  otherwise omnibench's own detection (:func:`omnibench.detect.real_chessboard.detect_real`);
 - ``q_toolbox`` / ``q_detected``: both corner sets where they exist, in the
   same point order, so that they compare point by point;
 - ``detection``: per view, the attempt that found the board (or why none
@@ -105,44 +105,17 @@ def read_toolbox_corners(path, cols: int, rows: int, square_m: float) -> tuple[d
     each corner at its target point id (see the module docstring).
     """
     path = Path(path)
-    try:
-        doc = json.loads(path.read_text())
-    except OSError as e:
-        raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
-    except json.JSONDecodeError as e:
-        raise ConfigError(f"{path}:{e.lineno}: malformed JSON: {e.msg}") from None
+    doc = _read_json(path)
     views = doc.get("views")
     if not isinstance(views, list):
         raise ConfigError(f"{path}: no 'views' list")
     out, transposed = {}, set()
     for i, v in enumerate(views):
         where = f"{path}: views[{i}]"
-        try:
-            q = np.asarray(v["pixels_xy_matlab_1based"], dtype=float).reshape(-1, 2) - 1.0
-            b = np.asarray(v["board_points"], dtype=float).reshape(-1, 3) * 1e-3  # mm -> m
-            name = str(v["image"])
-        except (KeyError, TypeError, ValueError) as e:
-            raise ConfigError(f"{where}: needs image, pixels_xy_matlab_1based (N x 2) and board_points "
-                              f"(N x 3, mm) ({e})") from None
-        if len(q) != len(b):
-            raise ConfigError(f"{where}: {len(q)} pixels but {len(b)} board points")
-        gx, gy = b[:, 0] / square_m, b[:, 1] / square_m
-        ix, iy = np.round(gx).astype(int), np.round(gy).astype(int)
-        if np.max(np.abs(gx - ix)) > 1e-3 or np.max(np.abs(gy - iy)) > 1e-3 or np.any(np.abs(b[:, 2]) > 1e-9):
-            raise ConfigError(f"{where}: board points are not on a {square_m * 1e3:g} mm grid in z = 0 "
-                              "(check --square-mm)")
-        ix, iy = ix - ix.min(), iy - iy.min()
-        nx, ny = ix.max() + 1, iy.max() + 1
-        if (nx, ny) == (cols, rows):
-            ids = iy * cols + ix
-        elif (nx, ny) == (rows, cols):
-            ids = ix * cols + iy
+        name, q, board_m = _toolbox_view(v, where)
+        ids, is_transposed = _board_point_ids(board_m, cols, rows, square_m, where)
+        if is_transposed:
             transposed.add(name)
-        else:
-            raise ConfigError(f"{where}: the toolbox grid is {nx} x {ny} corners, the board "
-                              f"{cols} x {rows} (check --board)")
-        if len(np.unique(ids)) != len(ids):
-            raise ConfigError(f"{where}: two corners at the same board point")
         grid = np.full((cols * rows, 2), np.nan)
         grid[ids] = q
         out[name] = grid
@@ -151,6 +124,55 @@ def read_toolbox_corners(path, cols: int, rows: int, square_m: float) -> tuple[d
         if k in doc:
             info[k] = doc[k]
     return out, info
+
+
+def _read_json(path: Path):
+    try:
+        return json.loads(path.read_text())
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
+    except json.JSONDecodeError as e:
+        raise ConfigError(f"{path}:{e.lineno}: malformed JSON: {e.msg}") from None
+
+
+def _toolbox_view(v, where: str) -> tuple[str, np.ndarray, np.ndarray]:
+    """One view of a corner file: its image name, pixels ``(N, 2)`` (0-based) and board points ``(N, 3)``, m."""
+    try:
+        q = np.asarray(v["pixels_xy_matlab_1based"], dtype=float).reshape(-1, 2) - 1.0
+        board_m = np.asarray(v["board_points"], dtype=float).reshape(-1, 3) * 1e-3  # mm -> m
+        name = str(v["image"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise ConfigError(f"{where}: needs image, pixels_xy_matlab_1based (N x 2) and board_points "
+                          f"(N x 3, mm) ({e})") from None
+    if len(q) != len(board_m):
+        raise ConfigError(f"{where}: {len(q)} pixels but {len(board_m)} board points")
+    return name, q, board_m
+
+
+def _board_point_ids(board_m: np.ndarray, cols: int, rows: int, square_m: float,
+                     where: str) -> tuple[np.ndarray, bool]:
+    """Target point ids ``(N,)`` of toolbox board points ``(N, 3)`` (metres), and whether the grid is transposed.
+
+    The points must lie on the ``square_m`` grid in z = 0 and span ``cols x
+    rows`` corners, or ``rows x cols`` (transposed: columns become rows).
+    """
+    gx, gy = board_m[:, 0] / square_m, board_m[:, 1] / square_m
+    ix, iy = np.round(gx).astype(int), np.round(gy).astype(int)
+    if np.max(np.abs(gx - ix)) > 1e-3 or np.max(np.abs(gy - iy)) > 1e-3 or np.any(np.abs(board_m[:, 2]) > 1e-9):
+        raise ConfigError(f"{where}: board points are not on a {square_m * 1e3:g} mm grid in z = 0 "
+                          "(check --square-mm)")
+    ix, iy = ix - ix.min(), iy - iy.min()
+    nx, ny = ix.max() + 1, iy.max() + 1
+    if (nx, ny) == (cols, rows):
+        ids, transposed = iy * cols + ix, False
+    elif (nx, ny) == (rows, cols):
+        ids, transposed = ix * cols + iy, True
+    else:
+        raise ConfigError(f"{where}: the toolbox grid is {nx} x {ny} corners, the board "
+                          f"{cols} x {rows} (check --board)")
+    if len(np.unique(ids)) != len(ids):
+        raise ConfigError(f"{where}: two corners at the same board point")
+    return ids, transposed
 
 
 def grid_symmetries(cols: int, rows: int) -> list[tuple[str, np.ndarray]]:
@@ -272,18 +294,18 @@ def _check_options(board, square_m, corners, detect, q_obs_source) -> tuple[int,
     return cols, rows, square_m, source
 
 
-def _detect_view(gray, path, q_tb, s: _Settings, tally: _Tally, say) -> tuple[dict, np.ndarray | None]:
+def _detect_view(gray, path, q_tb, settings: _Settings, tally: _Tally, say) -> tuple[dict, np.ndarray | None]:
     """omnibench's detection on one image: the view's ``detection`` block and its corners (or None)."""
-    from .detect import detect_real
+    from omnibench.detect.real_chessboard import detect_real
 
-    det = detect_real(gray, (s.cols, s.rows), s.attempts)
+    det = detect_real(gray, (settings.cols, settings.rows), settings.attempts)
     info = {"ok": det.ok, "attempt": det.attempt, "tried": det.tried}
     q_det = None
     if det.ok:
         tally.detected += 1
         q_det, info["corners"] = det.corners, det.n_seen
         if q_tb is not None:
-            q_det, info["relabelling"] = align_to(q_tb, q_det, s.cols, s.rows)
+            q_det, info["relabelling"] = align_to(q_tb, q_det, settings.cols, settings.rows)
             d = corner_distances(q_det, q_tb)
             tally.distances.append(d)
             info["rms_to_toolbox_px"] = float(np.sqrt(np.mean(d ** 2))) if len(d) else None
@@ -299,18 +321,18 @@ def _detect_view(gray, path, q_tb, s: _Settings, tally: _Tally, say) -> tuple[di
     return info, q_det
 
 
-def _view(gray, path, rel: str, s: _Settings, tally: _Tally, say) -> dict:
+def _view(gray, path, rel: str, settings: _Settings, tally: _Tally, say) -> dict:
     """One view of the dataset: image path, and q_obs / q_toolbox / q_detected / detection where they exist."""
-    from .detect import non_xjunctions
+    from omnibench.detect.real_chessboard import non_xjunctions
 
     view = {"image": rel, "source_image": path.name}
-    q_tb, q_det = s.toolbox.get(path.name), None
+    q_tb, q_det = settings.toolbox.get(path.name), None
     if q_tb is not None:
-        tally.xcheck_fail += int(non_xjunctions(gray, q_tb, s.cols, s.rows).sum())
+        tally.xcheck_fail += int(non_xjunctions(gray, q_tb, settings.cols, settings.rows).sum())
         tally.xcheck_total += int(np.all(np.isfinite(q_tb), axis=1).sum())
-    if s.detect:
-        view["detection"], q_det = _detect_view(gray, path, q_tb, s, tally, say)
-    q_obs = q_tb if s.source == "toolbox" else q_det
+    if settings.detect:
+        view["detection"], q_det = _detect_view(gray, path, q_tb, settings, tally, say)
+    q_obs = q_tb if settings.source == "toolbox" else q_det
     for key, q in (("q_obs", q_obs), ("q_toolbox", q_tb), ("q_detected", q_det)):
         if q is not None:
             view[key] = _q_json(q)
@@ -319,7 +341,7 @@ def _view(gray, path, rel: str, s: _Settings, tally: _Tally, say) -> dict:
 
 def _board_hint(paths, cols: int, rows: int, attempts) -> str:
     """Whether the board is found as ``(cols - 1) x (rows - 1)`` inner corners in a few images (one line)."""
-    from .detect import detect_real
+    from omnibench.detect.real_chessboard import detect_real
 
     alt_cols, alt_rows = cols - 1, rows - 1
     if min(alt_cols, alt_rows) < 2 or not paths:
@@ -332,38 +354,39 @@ def _board_hint(paths, cols: int, rows: int, attempts) -> str:
     return f"not found with {alt} either ({len(tried)} images tried)"
 
 
-def _check_board_found(n_images: int, image_dir, s: _Settings, tally: _Tally, warnings: list) -> None:
+def _check_board_found(n_images: int, image_dir, settings: _Settings, tally: _Tally, warnings: list) -> None:
     """Raise when the detector found the board in no image; warn when in under MIN_DETECTED_FRACTION."""
-    if not s.detect or tally.detected >= MIN_DETECTED_FRACTION * n_images:
+    if not settings.detect or tally.detected >= MIN_DETECTED_FRACTION * n_images:
         return
-    if s.source == "toolbox":  # the toolbox grid already matched --board: the detector is what failed
+    if settings.source == "toolbox":  # the toolbox grid already matched --board: the detector is what failed
         warnings.append(f"omnibench's detector found the board in {tally.detected} of {n_images} images "
                         "(q_obs comes from the toolbox corners)")
         return
+    cols, rows = settings.cols, settings.rows
     counts = (f"--board COLSxROWS counts inner corners, the squares minus one along each side (a board of "
-              f"{s.cols} x {s.rows} squares is --board {s.cols - 1}x{s.rows - 1})")
-    hint = _board_hint(tally.not_detected, s.cols, s.rows, s.attempts)
+              f"{cols} x {rows} squares is --board {cols - 1}x{rows - 1})")
+    hint = _board_hint(tally.not_detected, cols, rows, settings.attempts)
     if tally.detected == 0:
-        raise ConfigError(f"no {s.cols}x{s.rows} chessboard found in any of the {n_images} images of {image_dir}; "
+        raise ConfigError(f"no {cols}x{rows} chessboard found in any of the {n_images} images of {image_dir}; "
                           f"{counts}" + (f"; {hint}" if hint else ""))
-    warnings.append(f"the {s.cols}x{s.rows} chessboard was found in only {tally.detected} of {n_images} images "
+    warnings.append(f"the {cols}x{rows} chessboard was found in only {tally.detected} of {n_images} images "
                     f"({100 * tally.detected / n_images:.0f} %); {counts}" + (f"; {hint}" if hint else ""))
 
 
-def _summary(n_images: int, n_unreadable: int, s: _Settings, tally: _Tally) -> dict:
+def _summary(n_images: int, n_unreadable: int, settings: _Settings, tally: _Tally) -> dict:
     d = np.concatenate(tally.distances) if tally.distances else np.zeros(0)
     return {
         "images": n_images,
         "unreadable_images": n_unreadable,
-        "detected": tally.detected if s.detect else None,
-        "detected_fraction": (tally.detected / n_images) if s.detect else None,
-        "toolbox_views": len(s.toolbox),
-        "toolbox_views_detected": tally.toolbox_detected if s.detect and s.toolbox else None,
+        "detected": tally.detected if settings.detect else None,
+        "detected_fraction": (tally.detected / n_images) if settings.detect else None,
+        "toolbox_views": len(settings.toolbox),
+        "toolbox_views_detected": tally.toolbox_detected if settings.detect and settings.toolbox else None,
         "corners_compared": int(len(d)),
         "rms_to_toolbox_px": float(np.sqrt(np.mean(d ** 2))) if len(d) else None,
         "median_to_toolbox_px": float(np.median(d)) if len(d) else None,
         "within_1px_fraction": float(np.mean(d <= 1.0)) if len(d) else None,
-        "toolbox_corners_not_xjunctions": f"{tally.xcheck_fail} of {tally.xcheck_total}" if s.toolbox else None,
+        "toolbox_corners_not_xjunctions": f"{tally.xcheck_fail} of {tally.xcheck_total}" if settings.toolbox else None,
     }
 
 
@@ -385,7 +408,7 @@ def _write_dataset(out: Path, doc: dict, copies: list[tuple[Path, str]]) -> Path
     return out / "dataset.json"
 
 
-def _read_views(images, out: Path, s: _Settings, copy_images: bool, say, warn):
+def _read_views(images, out: Path, settings: _Settings, copy_images: bool, say, warn):
     """Every readable image as a view; returns ``(views, image size, tally, skipped, copies)``."""
     size, views, tally, skipped, copies = None, [], _Tally(), [], []
     for path in images:
@@ -402,7 +425,7 @@ def _read_views(images, out: Path, s: _Settings, copy_images: bool, say, warn):
         rel = f"images/{len(views):04d}{path.suffix.lower()}" if copy_images else _rel_or_abs(path, out)
         if copy_images:
             copies.append((path, rel))
-        views.append(_view(gray, path, rel, s, tally, say))
+        views.append(_view(gray, path, rel, settings, tally, say))
     return views, size, tally, skipped, copies
 
 
@@ -418,7 +441,7 @@ def ingest(folder, board, square_m: float, out, *, corners=None, detect: bool = 
     given); copy_images: copy the images into ``out/images`` instead of
     referencing them by relative path; log: per-image lines; warn: skipped
     images and board warnings (default: stderr); attempts: the detector's
-    attempts (default :data:`omnibench.interop.detect.ATTEMPTS`).
+    attempts (default :data:`omnibench.detect.real_chessboard.ATTEMPTS`).
 
     An unreadable image is skipped (``ingest.skipped_images``: name and
     reason). With q_obs from the detector, no board in any image is a
@@ -427,7 +450,7 @@ def ingest(folder, board, square_m: float, out, *, corners=None, detect: bool = 
     :data:`MIN_DETECTED_FRACTION` of the images is a warning
     (``ingest.warnings``). Nothing is written when it fails.
     """
-    from . import detect as detector
+    from omnibench.detect.real_chessboard import ATTEMPTS
 
     cols, rows, square_m, source = _check_options(board, square_m, corners, detect, q_obs_source)
     image_dir, images = list_images(folder)
@@ -435,24 +458,24 @@ def ingest(folder, board, square_m: float, out, *, corners=None, detect: bool = 
     unknown = sorted(set(toolbox) - {p.name for p in images})
     if unknown:
         raise ConfigError(f"{corners}: views for images not in {image_dir}: {', '.join(unknown[:5])}")
-    s = _Settings(cols, rows, square_m, source, detect, tuple(attempts or detector.ATTEMPTS), toolbox)
+    settings = _Settings(cols, rows, square_m, source, detect, tuple(attempts or ATTEMPTS), toolbox)
     out, warn = Path(out), warn or _warn_stderr
-    views, size, tally, skipped, copies = _read_views(images, out, s, copy_images, log or (lambda m: None), warn)
+    views, size, tally, skipped, copies = _read_views(images, out, settings, copy_images, log or (lambda m: None), warn)
     if not views:
         raise ConfigError(f"{image_dir}: none of its {len(images)} images could be read "
                           f"({skipped[0]['image']}: {skipped[0]['reason']})")
     warnings: list[str] = []
-    _check_board_found(len(views), image_dir, s, tally, warnings)
+    _check_board_found(len(views), image_dir, settings, tally, warnings)
     for w in warnings:
         warn(w)
     inputs = {"folder": _rel_or_abs(image_dir, out), "corners_file": _rel_or_abs(corners, out) if corners else None,
               "toolbox": toolbox_info or None}
-    doc = _dataset_doc(views, size, camera or toolbox_info.get("camera", "unknown"), s, inputs,
-                       _summary(len(views), len(skipped), s, tally), skipped, warnings)
+    doc = _dataset_doc(views, size, camera or toolbox_info.get("camera", "unknown"), settings, inputs,
+                       _summary(len(views), len(skipped), settings, tally), skipped, warnings)
     return _write_dataset(out, doc, copies)
 
 
-def _dataset_doc(views, size, camera: str, s: _Settings, inputs: dict, summary: dict, skipped, warnings) -> dict:
+def _dataset_doc(views, size, camera: str, settings: _Settings, inputs: dict, summary: dict, skipped, warnings) -> dict:
     import cv2
 
     return {
@@ -461,13 +484,13 @@ def _dataset_doc(views, size, camera: str, s: _Settings, inputs: dict, summary: 
         "rig": {"kind": "real", "camera": camera},
         "central": None,
         "image_size": [int(size[0]), int(size[1])],
-        "target": {"kind": "chessboard", "inner_corners": [s.cols, s.rows], "square_m": s.square_m,
-                   "points": target_points(s.cols, s.rows, s.square_m).tolist()},
+        "target": {"kind": "chessboard", "inner_corners": [settings.cols, settings.rows], "square_m": settings.square_m,
+                   "points": target_points(settings.cols, settings.rows, settings.square_m).tolist()},
         "views": views,
         "ingest": {
             **inputs,
-            "q_obs": s.source,
-            "detector": [a.name for a in s.attempts] if s.detect else None,
+            "q_obs": settings.source,
+            "detector": [a.name for a in settings.attempts] if settings.detect else None,
             "omnibench_version": __version__,
             "opencv_version": cv2.__version__,
             "detection": summary,

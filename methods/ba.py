@@ -18,10 +18,12 @@ projection differs:
    degrees off axis);
 3. joint refinement of the free intrinsics and all poses.
 
-Every stage is ``scipy.optimize.least_squares`` (trust region reflective)
-on the analytic sparse Jacobian of :mod:`~omnibench.methods.ba_problem`
-(``tr_solver="lsmr"`` with tight tolerances; ``jacobian="dense"`` uses the
-exact SVD solver instead, which is slow where BLAS threads compete for cores),
+Every stage is the least-squares room's reprojection problem
+(:class:`~omnibench.methods.lsq.ReprojectionProblem`, analytic sparse
+Jacobian, iterating on the models' relaxed domain) solved by the named solver
+``trf-lsmr-whitened`` (trust region reflective in whitened variables, lsmr
+steps with tight tolerances; ``jacobian="dense"``: ``trf-exact-whitened``, the
+exact SVD steps, slow where BLAS threads compete for cores),
 with ``x_scale="jac"``, an optional robust loss
 (``loss``, ``f_scale_px``, per residual component) and per-parameter fixing
 (``fixed``: names kept at their start values, or at ``values``).
@@ -35,16 +37,14 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from omnibench.errors import CalibrationFailed
 from omnibench.observations import Observations
 
 from . import METHODS
 from .ba_init import scan_focal
-from .ba_problem import BAProblem, pose_matrix, pose_vector
-from .base import Calibration
-from .common import split_views, training_rmse
+from .base import Calibration, Method
+from .lsq import ReprojectionProblem, pose_matrix, solve, stack_views
 from .models import MODELS
 from .pose import pose_from_bearings, solve_pose
 
@@ -53,22 +53,19 @@ _INIT_F_SCALE_PX = 5.0
 # the start stages only need to get close: the joint stage finishes the job
 _INIT_MAX_NFEV = 50
 _REPOSE_CAP_PX = 50.0
-_TOL = 1e-12
-_FTOL = 1e-12
-# lsmr's default tolerances (1e-6) make the trust-region steps so inexact that
-# the solver crawls (hundreds of evaluations); at 1e-12 it converges in a few
-_LSMR_OPTIONS = {"atol": 1e-12, "btol": 1e-12, "maxiter": 2000}
+# the named solver (methods/lsq/solvers.py) of each ``jacobian`` choice: the
+# trust region in whitened variables, lsmr steps on the sparse Jacobian or
+# exact ones on the dense (slow where BLAS threads compete for cores)
+SOLVER_BY_JACOBIAN = {"sparse": "trf-lsmr-whitened", "dense": "trf-exact-whitened"}
 
 
-class OmnibenchBA:
+class OmnibenchBA(Method):
     """Bundle adjustment of one camera model; see the module docstring."""
 
     name = "omnibench-ba"
     model = "ucm"
     description = "omnibench bundle adjustment"
-    solver = "scipy least_squares, analytic sparse Jacobian, Huber loss"  # for the report's method table
-    needs: tuple[str, ...] = ("planar_target",)  # its start (homographies of boards) needs coplanar points
-    min_views = 3
+    solver = "scipy least_squares, analytic sparse Jacobian, Huber loss"
     loss = "huber"
     f_scale_px = 2.0
     fixed: tuple[str, ...] = ()
@@ -88,49 +85,19 @@ class OmnibenchBA:
         self.values = dict(values or {})
         self.jacobian = jacobian or self.jacobian
         self.max_nfev = int(max_nfev or self.max_nfev)
+        if self.jacobian not in SOLVER_BY_JACOBIAN:
+            raise ValueError(f"{self.name}: jacobian must be one of {', '.join(SOLVER_BY_JACOBIAN)}, "
+                             f"got {self.jacobian!r}")
         unknown = [n for n in (*self.fixed, *self.values) if n not in self.cls.param_names]
         if unknown:
             raise ValueError(f"{self.name}: {unknown} are not parameters of {self.model}: {self.cls.param_names}")
 
     # -- one least-squares stage -------------------------------------------------------
-    def _solve(self, problem: BAProblem, loss: str, f_scale: float, stage: str, info: dict, max_nfev=None):
-        """One least_squares run in the whitened variables ``x = x0 + S y`` (:meth:`BAProblem.preconditioner`)."""
-        t0 = time.perf_counter()
-        x0 = problem.x0
-        try:
-            S = problem.preconditioner(x0)
-
-            def fun(y):
-                return problem.residuals(x0 + S @ y)
-
-            def jac(y):
-                J = problem.jacobian(x0 + S @ y) @ S
-                return J if self.jacobian == "sparse" else J.toarray()
-
-            res = least_squares(fun, np.zeros(len(x0)), jac=jac, method="trf", loss=loss, f_scale=f_scale,
-                                x_scale="jac", max_nfev=max_nfev or self.max_nfev,
-                                tr_solver="lsmr" if self.jacobian == "sparse" else "exact",
-                                tr_options=_LSMR_OPTIONS if self.jacobian == "sparse" else {},
-                                xtol=_TOL, ftol=_FTOL, gtol=_TOL)
-        except (ValueError, np.linalg.LinAlgError) as e:
-            raise CalibrationFailed(f"{self.name}: {stage}: least_squares failed ({e})") from None
-        x = x0 + S @ res.x
-        if not np.all(np.isfinite(x)):
-            raise CalibrationFailed(f"{self.name}: {stage}: non-finite solution")
-        info.setdefault("stages", []).append({
-            "stage": stage, "nfev": int(res.nfev), "njev": int(res.njev or 0), "cost": float(res.cost),
-            "status": int(res.status), "message": res.message, "seconds": time.perf_counter() - t0})
-        return x
-
-    @staticmethod
-    def _stack(views, keep=None):
-        P, q, idx = [], [], []
-        for i, v in enumerate(views):
-            m = slice(None) if keep is None else keep[i]
-            P.append(v.object_points[m])
-            q.append(v.image_points[m])
-            idx.append(np.full(len(P[-1]), i))
-        return np.concatenate(P), np.concatenate(q), np.concatenate(idx)
+    def _solve(self, problem: ReprojectionProblem, loss: str, f_scale: float, stage: str, info: dict,
+               max_nfev=None):
+        """One stage with the solver that ``jacobian`` names (:data:`SOLVER_BY_JACOBIAN`)."""
+        return solve(problem, SOLVER_BY_JACOBIAN[self.jacobian], stage, info, self.name, loss=loss,
+                     f_scale_px=f_scale, max_nfev=max_nfev or self.max_nfev)
 
     def _ucm_stage(self, views, image_size, info):
         ucm = MODELS.get("ucm")
@@ -138,8 +105,8 @@ class OmnibenchBA:
         info.update(init_info)
         posed = sorted(poses)
         sub = [views[i] for i in posed]
-        P, q, idx = self._stack(sub)
-        problem = BAProblem(ucm, P, q, idx, params, np.ones(5, bool), [pose_vector(poses[i]) for i in posed])
+        problem = ReprojectionProblem.from_views(ucm, sub, params, np.ones(5, bool), [poses[i] for i in posed],
+                                                 relax_folds=True)
         x = self._solve(problem, "huber", _INIT_F_SCALE_PX, "ucm", info, _INIT_MAX_NFEV)
         params, pose_vecs = problem.unpack(x)
         poses = {i: pose_matrix(pv) for i, pv in zip(posed, pose_vecs)}
@@ -195,9 +162,7 @@ class OmnibenchBA:
 
     def calibrate(self, observations: Observations) -> Calibration:
         t_start = time.perf_counter()
-        views, skipped = split_views(observations, _MIN_POINTS_PER_VIEW)
-        if len(views) < self.min_views:
-            raise CalibrationFailed(f"{self.name}: {len(views)} usable views, need {self.min_views}")
+        views, skipped = self.usable_views(observations, _MIN_POINTS_PER_VIEW)
         info = {"loss": self.loss, "f_scale_px": self.f_scale_px, "fixed": list(self.fixed),
                 "jacobian": self.jacobian, "views_dropped": list(skipped)}
         ucm_params, poses = self._ucm_stage(views, observations.image_size, info)
@@ -230,16 +195,17 @@ class OmnibenchBA:
                                     f"domain after the UCM start, need {self.min_views}")
         sub = [views[i] for i in used]
         info["corners_excluded"] = int(sum((~k).sum() for k in keep))
-        P, q, idx = self._stack(sub, keep)
-        start_pose_vecs = np.array([pose_vector(poses[i]) for i in used])
+        P, q, idx = stack_views(sub, keep)
+        start_poses = [poses[i] for i in used]
         best = None
         for k, params in enumerate(starts):
             tag = f" (start {k})" if len(starts) > 1 else ""
             if self.model != "ucm":
-                problem = BAProblem(cls, P, q, idx, params, free, start_pose_vecs, optimise_poses=False)
+                problem = ReprojectionProblem(cls, P, q, idx, params, free, start_poses, optimise_poses=False,
+                                              relax_folds=True)
                 params, _ = problem.unpack(self._solve(problem, "linear", _INIT_F_SCALE_PX, "intrinsics" + tag,
                                                          info, _INIT_MAX_NFEV))
-            problem = BAProblem(cls, P, q, idx, params, free, start_pose_vecs)
+            problem = ReprojectionProblem(cls, P, q, idx, params, free, start_poses, relax_folds=True)
             x = self._solve(problem, self.loss, self.f_scale_px, "joint" + tag, info)
             if best is None or info["stages"][-1]["cost"] < best[0]["cost"]:
                 best = (info["stages"][-1], problem, x)
@@ -249,11 +215,7 @@ class OmnibenchBA:
         # fisheye), not a failure: training_rmse counts them (corners_outside_domain)
         info.update(iterations=last["nfev"], nfev_total=sum(s["nfev"] for s in info["stages"]),
                     final_cost=last["cost"], seconds=time.perf_counter() - t_start)
-        cal = Calibration(method=self.name, model=self.model, params=cls.params_to_dict(params),
-                          T_cam_target={v.view: pose_matrix(pv) for v, pv in zip(sub, pose_vecs)},
-                          views_used=[v.view for v in sub], info=info)
-        cal.info["rmse_train_px"], cal.info["corners_outside_domain"] = training_rmse(cal, observations)
-        return cal
+        return self.result(observations, params, {v.view: pose_matrix(pv) for v, pv in zip(sub, pose_vecs)}, info)
 
 
 # one registered method per model: (parameters kept at their start, evaluations per stage)

@@ -1,52 +1,162 @@
-"""The method interface: every calibrator, ours or a peer's, behind one shape.
+"""The method interface: every calibrator, ours or a peer's, derives from :class:`Method`.
 
-A method is a class with ``name`` (the registry and CLI name), ``model`` (the
-camera model name it estimates, a key of :data:`~omnibench.methods.models.MODELS`),
-``description`` (one line, for ``omnibench methods``), ``needs`` (declared
-priors, e.g. ``("mirror_shape",)``; the runner skips the method with a reason
-where the observations cannot supply them) and ``min_views``; optionally
-``solver`` and ``criterion`` (one line each, for the report's method table)
-and ``unavailable()`` (a reason when the method cannot run on this machine,
-e.g. a missing peer package: its rows are then ``skipped``) and
-``priors_unusable(priors)`` (a reason when a declared prior is present but
-says the method does not apply, e.g. a mirror of the wrong shape: skipped
-too); and one call::
+A method is a class deriving from :class:`Method` that sets ``name`` (the
+registry and CLI name), ``model`` (the camera model it estimates, a key of
+:data:`~omnibench.methods.models.MODELS`) and ``description`` (one line, for
+``omnibench methods``), and implements one call::
 
     calibrate(observations: Observations) -> Calibration
 
-Failures raise :class:`~omnibench.errors.CalibrationFailed` with a reason; the
-runner records it. A method never sees the rig.
+Everything else has a documented default in :class:`Method` (``needs``,
+``min_views``, ``solver``, ``criterion``, ``version``, ``max_angle_deg``, ``fixed_at_zero``,
+:meth:`~Method.skip`, :meth:`~Method.from_table`,
+:meth:`~Method.code_identity`); the runner, the evaluation and the CLI read
+them directly. Failures raise :class:`~omnibench.errors.CalibrationFailed`
+with a reason; the runner records it. A method never sees the rig.
 
 How to add a method:
 
-1. Create ``methods/<name>.py`` with one class implementing :class:`Method`.
-2. Return a :class:`Calibration` built from a registered camera model.
-3. Register it with ``@METHODS.register(name)`` and import the module in
-   ``methods/__init__.py``; ``tests/test_methods.py`` then smoke-runs it.
+1. Create ``methods/<name>.py`` with one class deriving from :class:`Method`;
+   set ``name``, ``model`` (a registered camera model) and ``description``;
+   override only the defaults that differ (``needs``, ``min_views``,
+   ``solver``, ...; see :class:`Method`). Options of the method are
+   keyword arguments of ``__init__``: a suite's ``[[methods]]`` table passes
+   them (unknown keys are a ConfigError listing the valid ones).
+2. In ``calibrate``, start with ``views, skipped =
+   self.usable_views(observations, min_points)`` and end with
+   ``return self.result(observations, params, poses, info)``: the shared
+   prologue (enough views with enough corners, or CalibrationFailed) and
+   epilogue (the :class:`Calibration`, with its training RMSE in ``info``).
+3. Register it with ``@METHODS.register(name)`` above the class and import the
+   module in ``methods/__init__.py``.
+4. Run ``tests/test_methods.py``: it calibrates every registered method on
+   exact synthetic observations of its own model (the model's
+   ``calibration_example``) and checks the fit; a method whose ``skip``
+   gives a reason on them is skipped with that reason. ``omnibench methods``
+   now lists it.
+5. To benchmark it, add its name to a suite's ``methods`` (e.g.
+   ``bench/suites/quick.toml``) and re-record that suite's baseline
+   (``omnibench baseline SUITE --out results/baselines/<suite>.parquet``):
+   until then ``omnibench check --strict`` fails on its new rows.
 """
 
 from __future__ import annotations
 
 import inspect
 from dataclasses import dataclass, field
-from typing import ClassVar, Protocol
+from typing import ClassVar
 
 import numpy as np
 
 from omnibench.errors import CalibrationFailed, ConfigError
 from omnibench.observations import Observations, ViewObservation
 
+from .common import split_views, training_rmse
 from .models import MODELS, CameraModel
 
 
-class Method(Protocol):
-    name: ClassVar[str]
-    model: ClassVar[str]
-    description: ClassVar[str]
-    needs: ClassVar[tuple[str, ...]]
-    min_views: ClassVar[int]
+class Method:
+    """Base of every registered method: the defaults of every optional attribute, the skip hook,
+    the shared prologue and epilogue of ``calibrate``.
 
-    def calibrate(self, observations: Observations) -> "Calibration": ...
+    Subclasses set ``name``, ``model`` and ``description`` and implement
+    :meth:`calibrate`; the class attributes below are the defaults.
+    """
+
+    #: the registry and CLI name (``external`` takes it per instance, from the suite)
+    name: str = ""
+    #: the camera model it estimates, a key of :data:`~omnibench.methods.models.MODELS` (``external``: per
+    #: instance, what it was told or read)
+    model: str = ""
+    #: one line, for ``omnibench methods``
+    description: ClassVar[str] = ""
+    #: declared priors: names that must be keys of ``Observations.priors`` (the runner skips the method with a
+    #: reason where they are missing). Default: a planar target, since most calibrators start from board
+    #: homographies; a method that works with any target sets ``()``
+    needs: ClassVar[tuple[str, ...]] = ("planar_target",)
+    #: the fewest training views it can calibrate from (an instance may lower it, e.g. a single-image option)
+    min_views: int = 3
+    #: how it solves and what it minimises, one line each, for the report's method table ("": not said)
+    solver: ClassVar[str] = ""
+    criterion: ClassVar[str] = ""
+    #: part of the calibration cache key: bump it to re-run cached results when the code's meaning changed
+    #: in a way its import closure does not show
+    version: ClassVar[str] = "1"
+    #: the largest angle off the optical axis (degrees) at which it can use corners where that is narrower
+    #: than its model's domain (cv2.fisheye projects through x / z); None: the model's domain.
+    #: ``tests/test_methods.py`` keeps its synthetic corners inside it
+    max_angle_deg: ClassVar[float | None] = None
+    #: parameters of its model it does not estimate and returns as 0 (cv2.omnidir's fixed skew); the
+    #: synthetic scene of ``tests/test_methods.py`` has them at 0
+    fixed_at_zero: ClassVar[tuple[str, ...]] = ()
+
+    def calibrate(self, observations: Observations) -> "Calibration":
+        """A :class:`Calibration` of ``self.model`` from ``observations``; CalibrationFailed with a reason."""
+        raise NotImplementedError(f"{type(self).__name__} does not implement calibrate")
+
+    def skip(self, priors: dict) -> str | None:
+        """Why this method cannot run here on observations that supply ``priors``, or None.
+
+        The runner records the reason in a ``skipped`` row instead of running
+        the task. Default: the declared ``needs`` that ``priors`` lacks. A
+        method that also needs a peer package (mrcal) or a prior of one kind
+        (a hyperboloidal mirror) overrides it, starting with
+        ``super().skip(priors)``.
+        """
+        missing = [n for n in self.needs if n not in priors]
+        return f"needs {', '.join(missing)}, which this rig or target cannot supply" if missing else None
+
+    @classmethod
+    def from_table(cls, table: dict) -> "Method":
+        """The instance a suite's ``[[methods]]`` table describes (see :func:`build_method`).
+
+        Default: the keys other than ``name`` and ``kind`` are keyword
+        arguments of the constructor; an unknown key is a ConfigError that
+        lists the valid ones. A method with other fields (``external``)
+        overrides it.
+        """
+        kwargs = {k: v for k, v in table.items() if k not in ("name", "kind")}
+        valid = [n for n, p in inspect.signature(cls.__init__).parameters.items()
+                 if n != "self" and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+        bad = sorted(set(kwargs) - set(valid))
+        if bad:
+            raise ConfigError(f"method {cls.name!r} has no option {bad[0]!r}; valid: {', '.join(valid) or 'none'}",
+                              bad[0])
+        try:
+            return cls(**kwargs)
+        except (TypeError, ValueError) as e:
+            raise ConfigError(f"method {cls.name!r}: {e}", None) from None
+
+    def code_identity(self) -> str:
+        """What the method runs beyond its import closure, for the cache key ("": nothing; ``external``: its
+        command's files)."""
+        return ""
+
+    # -- the shared prologue and epilogue of calibrate ---------------------------------------
+    def usable_views(self, observations: Observations, min_points: int):
+        """``(views, skipped)``: the views with at least ``min_points`` corners and ``[(view id, reason)]``
+        for the others; CalibrationFailed when fewer than ``min_views`` remain."""
+        views, skipped = split_views(observations, min_points)
+        if len(views) < self.min_views:
+            raise CalibrationFailed(f"{self.name}: {len(views)} usable views, need {self.min_views}")
+        return views, skipped
+
+    def result(self, observations: Observations, params, poses: dict, info: dict,
+               views_used: list[int] | None = None, model: str | None = None) -> "Calibration":
+        """The :class:`Calibration` of ``model`` (default ``self.model``), with its training RMSE.
+
+        params: by name, or a vector in the model's ``param_names`` order;
+        poses: ``{view id: T_cam_target}``; views_used: default the posed
+        views, in order. ``info`` gains ``rmse_train_px`` and
+        ``corners_outside_domain`` (:func:`~omnibench.methods.common.training_rmse`).
+        """
+        model = model or self.model
+        if not isinstance(params, dict):
+            params = MODELS.get(model).params_to_dict(params)
+        cal = Calibration(method=self.name, model=model, params=params, T_cam_target=poses,
+                          views_used=list(poses) if views_used is None else views_used, info=info)
+        cal.info["rmse_train_px"], cal.info["corners_outside_domain"] = training_rmse(cal, observations)
+        return cal
 
 
 @dataclass
@@ -107,27 +217,12 @@ class Calibration:
         return solve_pose(self, view.object_points, view.image_points)
 
 
-def build_method(cls, table: dict | None = None):
+def build_method(cls: type[Method], table: dict | None = None) -> Method:
     """An instance of method class ``cls`` configured by a suite's ``[[methods]]`` table.
 
     ``table`` holds ``name`` (the display name), ``kind`` (the registry name)
-    and the method's constructor arguments, e.g. ``{name = "gasparini-2009-single",
-    kind = "gasparini-2009", iac = "para-null-space"}``. A class with its own
-    ``from_table`` (``external``) parses the table itself; any other gets the
-    remaining keys as keyword arguments of its constructor, and an unknown key
-    is a ConfigError that lists the valid ones.
+    and the method's options, e.g. ``{name = "gasparini-2009-single",
+    kind = "gasparini-2009", iac = "para-null-space"}``; the class parses it
+    (:meth:`Method.from_table`).
     """
-    table = dict(table or {})
-    if hasattr(cls, "from_table"):
-        return cls.from_table(table)
-    kwargs = {k: v for k, v in table.items() if k not in ("name", "kind")}
-    valid = [n for n, p in inspect.signature(cls.__init__).parameters.items()
-             if n != "self" and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
-    bad = sorted(set(kwargs) - set(valid))
-    if bad:
-        raise ConfigError(f"method {cls.name!r} has no option {bad[0]!r}; valid: {', '.join(valid) or 'none'}",
-                          bad[0])
-    try:
-        return cls(**kwargs)
-    except (TypeError, ValueError) as e:
-        raise ConfigError(f"method {cls.name!r}: {e}", None) from None
+    return cls.from_table(dict(table or {}))

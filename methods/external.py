@@ -54,8 +54,7 @@ from omnibench.errors import CalibrationFailed, ConfigError
 from omnibench.observations import Observations
 
 from . import METHODS
-from .base import Calibration
-from .common import training_rmse
+from .base import Calibration, Method
 
 DEFAULT_COMMAND = "{python} -m omnibench.interop.example_calibrator {input} {output}"
 TABLE_FIELDS = ("name", "kind", "command", "model", "timeout_s", "output", "keep_dir")
@@ -73,15 +72,14 @@ def _child_setup():  # runs in the child between fork and exec
 
 
 @METHODS.register("external")
-class ExternalMethod:
+class ExternalMethod(Method):
     """A command line calibrator (see the module docstring)."""
 
     name = "external"
     model = "mei"  # the default command's; an instance reports what it was told or what it read
     description = "any command: reads an exported corners folder, writes an OpenCV YAML or Kalibr camchain"
-    solver = "an external command"  # for the report's method table
-    needs: tuple[str, ...] = ()
-    min_views = 3
+    solver = "an external command"
+    needs: tuple[str, ...] = ()  # it gets the corners of any target; the command judges them
 
     def __init__(self, command: str | list[str] = DEFAULT_COMMAND, name: str = "external",
                  model: str | None = None, timeout_s: float = 60.0, output: str | None = None,
@@ -244,9 +242,7 @@ class ExternalMethod:
         if len(poses) < self.min_views:
             raise CalibrationFailed(f"{self.name}: {len(poses)} training views could be posed, need {self.min_views}")
         info = {**cal.info, "command": self.command, "seconds": seconds, "poses": how, "stderr_tail": tail}
-        out = Calibration(method=self.name, model=cal.model, params=cal.params, T_cam_target=poses,
-                          views_used=sorted(poses), info=info)
-        out.info["rmse_train_px"], out.info["corners_outside_domain"] = training_rmse(out, observations)
+        out = self.result(observations, cal.params, poses, info, views_used=sorted(poses), model=cal.model)
         if not np.isfinite(out.info["rmse_train_px"]):
             raise CalibrationFailed(f"{self.name}: no training corner can be projected with the result")
         return out

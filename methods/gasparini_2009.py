@@ -77,28 +77,34 @@ import time
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.optimize import least_squares
 
 from omnibench.conventions import make_T, transform_points
 from omnibench.errors import CalibrationFailed
+from omnibench.so3 import rotations
 from omnibench.observations import Observations
 
 from . import METHODS
-from .base import Calibration
-from .common import split_views, training_rmse
+from .base import Calibration, Method
 from .lifted import factor_sphere_rows, lift_matrix, lifted_dlt, pair_weights, un_v_sym
 from .models import MODELS
 from .pose import pose_from_bearings, solve_pose
-from .refine import pose_matrix, pose_vector, refine, rotations, stack_views
+from .lsq import FunctionProblem, pose_matrix, pose_vector, refine, solve, stack_views
 
 IAC_CHOICES = ("auto", "circular-points", "para-null-space")
 _MIN_POINTS_PER_VIEW = 12  # 35 unknowns, 3 equations per corner
-_OUT_OF_DOMAIN = 1.0  # cross-product residual of a corner the model cannot lift
+# ray-alignment residual of a corner the model cannot lift: |v x w| of unit vectors is at
+# most 1 (unitless, so not the room's OUT_OF_DOMAIN_PX, which is pixels)
+_RAY_OUT_OF_DOMAIN = 1.0
 # xi of the sphere model: 0 (pinhole) .. 1 (parabola), beyond for fisheye-like lenses; a
 # negative xi with the camera turned over is the same model seen from the antipode
 XI_BOUNDS = (0.0, 3.0)
 # steps 1-2 are "brief" (sec. 4.2): a start for the reprojection error, not a result
 _RAY_MAX_NFEV = 30
+# the named solvers (methods/lsq/solvers.py) this reproduction was tuned with:
+# steps 1-2 by finite differences (cross-product residuals, no analytic
+# Jacobian), step 3 the Schur-complement Levenberg-Marquardt
+RAY_SOLVER = "trf-fd-sparse"
+REFINE_SOLVER = "schur-lm"
 
 
 # -- step 1: the catadioptric homography ---------------------------------------------
@@ -209,6 +215,17 @@ def _view_error(ucm_params, view, T):
     return float(np.sqrt(np.mean(e)))
 
 
+def closer_of_ray_pose(ucm_params, view, T, e):
+    """``(T, e)``, or the linear pose from the view's back-projected rays (sec. 3.1) and its RMSE (px) where lower."""
+    bearings, ok = MODELS.get("ucm").unproject(ucm_params, view.image_points)
+    try:
+        T2 = pose_from_bearings(view.object_points[ok], bearings[ok])
+    except CalibrationFailed:
+        return T, e
+    e2 = _view_error(ucm_params, view, T2)
+    return (T2, e2) if e2 < e else (T, e)
+
+
 def closer_sign(ucm_params, view, T):
     """``T`` or its antipode ``(-r1, -r2, -t)``, whichever projects closer to the corners."""
     T_neg = make_T(T[:3, :3] @ np.diag([-1.0, -1.0, 1.0]), -T[:3, 3])
@@ -237,18 +254,8 @@ def linear_calibration(views, image_size, iac: str = "auto"):
         raise ValueError(f"iac must be 'auto', 'circular-points' or 'para-null-space', got {iac!r}")
     params, K, decomposed, xi2 = sphere_intrinsics(omega, Nrm, Hs, 3, "gasparini")
     poses, errors = [], []
-    ucm = MODELS.get("ucm")
     for v, (G, _) in zip(views, decomposed):
-        T, e = closer_sign(params, v, pose_from_G(G))
-        # the pose also follows linearly from the back-projected rays (sec. 3.1): keep the closer
-        bearings, ok = ucm.unproject(params, v.image_points)
-        try:
-            T2 = pose_from_bearings(v.object_points[ok], bearings[ok])
-            e2 = _view_error(params, v, T2)
-            if e2 < e:
-                T, e = T2, e2
-        except CalibrationFailed:
-            pass
+        T, e = closer_of_ray_pose(params, v, *closer_sign(params, v, pose_from_G(G)))
         poses.append(T)
         errors.append(e)
     info = {"iac": iac, "skew": float(K[0, 1]), "xi2_per_view": xi2.tolist(),
@@ -275,7 +282,7 @@ def ray_alignment(views, ucm_params, poses, free_xi: bool, info: dict, stage: st
         w /= np.linalg.norm(w, axis=1, keepdims=True)
         v, ok = ucm.unproject(np.concatenate([K4, [xi]]), q)
         r = np.cross(v, w)
-        r[~ok] = _OUT_OF_DOMAIN
+        r[~ok] = _RAY_OUT_OF_DOMAIN
         return r.ravel()
 
     rows = np.arange(3 * M)
@@ -283,30 +290,25 @@ def ray_alignment(views, ucm_params, poses, free_xi: bool, info: dict, stage: st
     S = sp.csr_matrix((np.ones(rows.size * 6), (np.repeat(rows, 6), cols.ravel())), shape=(3 * M, len(x0)))
     if free_xi:
         S = sp.hstack([sp.csr_matrix(np.ones((3 * M, 1))), S[:, 1:]]).tocsr()
-    t0 = time.perf_counter()
     lo = np.full(len(x0), -np.inf)
     hi = np.full(len(x0), np.inf)
     if free_xi:
         lo[0], hi[0] = XI_BOUNDS
         x0[0] = np.clip(x0[0], *XI_BOUNDS)
-    res = least_squares(residuals, x0, jac_sparsity=S, method="trf", x_scale="jac", xtol=1e-12, ftol=1e-12,
-                        gtol=1e-12, max_nfev=_RAY_MAX_NFEV, bounds=(lo, hi))
-    info.setdefault("stages", []).append({"stage": stage, "nfev": int(res.nfev), "cost": float(res.cost),
-                                          "seconds": time.perf_counter() - t0})
-    xi = float(res.x[0]) if free_xi else xi0
-    return np.concatenate([K4, [xi]]), [pose_matrix(pv) for pv in res.x[n_i:].reshape(V, 6)]
+    x = solve(FunctionProblem(x0, residuals, jac_sparsity=S), RAY_SOLVER, stage, info, "gasparini",
+              max_nfev=_RAY_MAX_NFEV, bounds=(lo, hi))
+    xi = float(x[0]) if free_xi else xi0
+    return np.concatenate([K4, [xi]]), [pose_matrix(pv) for pv in x[n_i:].reshape(V, 6)]
 
 
 @METHODS.register("gasparini-2009-linear")
-class Gasparini2009Linear:
+class Gasparini2009Linear(Method):
     """Gasparini et al. 2009, closed form: H_cata by DLT, IAC, xi and poses by decomposition."""
 
     name = "gasparini-2009-linear"
     model = "ucm"
     description = "Gasparini-Sturm-Barreto 2009, closed form: lifted 6x6 H_cata by DLT, IAC, decomposition (UCM)"
-    solver = "lifted DLT + IAC, closed form"  # for the report's method table
-    needs: tuple[str, ...] = ("planar_target",)  # its start (homographies of boards) needs coplanar points
-    min_views = 3
+    solver = "lifted DLT + IAC, closed form"
     version = "2"  # the cache key: 2 = the multi-view null-space IAC averages the views' null vectors
 
     def __init__(self, iac: str = "auto"):
@@ -318,9 +320,7 @@ class Gasparini2009Linear:
             self.min_views = 1
 
     def _linear(self, observations: Observations):
-        views, skipped = split_views(observations, _MIN_POINTS_PER_VIEW)
-        if len(views) < self.min_views:
-            raise CalibrationFailed(f"{self.name}: {len(views)} usable views, need {self.min_views}")
+        views, skipped = self.usable_views(observations, _MIN_POINTS_PER_VIEW)
         t0 = time.perf_counter()
         params, poses, lin = linear_calibration(views, observations.image_size, self.iac)
         lin["seconds"] = time.perf_counter() - t0
@@ -328,13 +328,9 @@ class Gasparini2009Linear:
         return views, params, poses, {"views_dropped": list(skipped), "linear": lin}
 
     def _result(self, observations, model, params, views, poses, info, t_start):
-        cls = MODELS.get(model)
         info["seconds"] = time.perf_counter() - t_start
-        cal = Calibration(method=self.name, model=model, params=cls.params_to_dict(params),
-                          T_cam_target={v.view: T for v, T in zip(views, poses)},
-                          views_used=[v.view for v in views], info=info)
-        cal.info["rmse_train_px"], cal.info["corners_outside_domain"] = training_rmse(cal, observations)
-        return cal
+        return self.result(observations, params, {v.view: T for v, T in zip(views, poses)}, info,
+                           views_used=[v.view for v in views], model=model)
 
     def calibrate(self, observations: Observations) -> Calibration:
         t_start = time.perf_counter()
@@ -369,12 +365,13 @@ class Gasparini2009(Gasparini2009Linear):
         full = cls.from_ucm(*params)
         # 3a: K, xi and the poses on the reprojection error, the extra terms still at 0
         free = np.array([True] * 5 + [False] * 7)
-        full, poses = refine(cls, views, full, free, poses, "3a: K + xi + poses", info, self.name,
+        full, poses = refine(cls, views, full, free, poses, "3a: K + xi + poses", info, self.name, REFINE_SOLVER,
                              max_nfev=self.max_nfev)
         poses = self._repose(cls, full, views, poses, info)
         # 3b: everything, with the tilt (and the distortion where asked)
         free = np.array([True] * 5 + [self.tilt] * 2 + [self.distortion] * 5)
-        full, poses = refine(cls, views, full, free, poses, "3b: all", info, self.name, max_nfev=self.max_nfev)
+        full, poses = refine(cls, views, full, free, poses, "3b: all", info, self.name, REFINE_SOLVER,
+                             max_nfev=self.max_nfev)
         return self._result(observations, self.model, full, views, poses, info, t_start)
 
     def _repose(self, cls, params, views, poses, info):

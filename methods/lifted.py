@@ -23,7 +23,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from .refine import skew
+from omnibench.so3 import skew
 
 
 @lru_cache(maxsize=None)

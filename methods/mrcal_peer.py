@@ -36,8 +36,8 @@ from omnibench.errors import CalibrationFailed
 from omnibench.observations import Observations
 
 from . import METHODS
-from .base import Calibration
-from .common import split_views, training_rmse
+from .base import Calibration, Method
+from .common import split_views
 from .models import MODELS
 
 WORKER = Path(__file__).with_name("mrcal_worker.py")
@@ -122,19 +122,15 @@ def mrcal_project(lensmodel: str, intrinsics, points) -> np.ndarray:
     return np.asarray(out["q"], dtype=float)
 
 
-class MrcalPeer:
-    name = ""
-    model = ""
-    lensmodel = ""
-    description = ""
-    solver = "mrcal 2.2 optimizer (Debian package, subprocess)"  # for the report's method table
-    needs: tuple[str, ...] = ("planar_target",)  # its start (homographies of boards) needs coplanar points
-    min_views = 3
+class MrcalPeer(Method):
+    """mrcal through its worker; subclasses set ``name``, ``model``, ``lensmodel`` and ``description``."""
 
-    @staticmethod
-    def unavailable() -> str | None:
-        """Why this method cannot run on this machine (None: it can); for a runner that skips."""
-        return mrcal_missing()
+    lensmodel = ""  # mrcal's name of the model, e.g. LENSMODEL_OPENCV8
+    solver = "mrcal 2.2 optimizer (Debian package, subprocess)"
+
+    def skip(self, priors: dict) -> str | None:
+        """As :meth:`Method.skip`, and the reason mrcal cannot run on this machine."""
+        return super().skip(priors) or mrcal_missing()
 
     def calibrate(self, observations: Observations) -> Calibration:
         grid, views, spacing = board_grid(observations)
@@ -157,10 +153,8 @@ class MrcalPeer:
         info = {"lensmodel": self.lensmodel, "mrcal_rms_per_axis_px": out["rms_px"], "mrcal_outliers": out["noutliers"],
                 "seed_focal_px": out["seed_focal_px"], "seeds": out["seeds"], "seconds": seconds,
                 "worker_seconds": out["seconds"], "iterations": None}  # mrcal.optimize does not report them
-        cal = Calibration(method=self.name, model=self.model, params=cls.params_to_dict(out["intrinsics"]),
-                          T_cam_target=poses, views_used=[v.view for v in views], info=info)
-        cal.info["rmse_train_px"], cal.info["corners_outside_domain"] = training_rmse(cal, observations)
-        return cal
+        return self.result(observations, cls.params_to_dict(out["intrinsics"]), poses, info,
+                           views_used=[v.view for v in views])
 
 
 @METHODS.register("mrcal-opencv8")

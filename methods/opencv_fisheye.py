@@ -35,8 +35,8 @@ from omnibench.errors import CalibrationFailed
 from omnibench.observations import Observations
 
 from . import METHODS
-from .base import Calibration
-from .common import cv_error_line, split_views, training_rmse
+from .base import Calibration, Method
+from .common import cv_error_line
 
 _F = cv2.fisheye
 _FIX_K = _F.CALIB_FIX_K1 | _F.CALIB_FIX_K2 | _F.CALIB_FIX_K3 | _F.CALIB_FIX_K4
@@ -51,15 +51,14 @@ def _flag_names(flags: int) -> list[str]:
 
 
 @METHODS.register("opencv-fisheye")
-class OpenCVFisheye:
+class OpenCVFisheye(Method):
     """cv2.fisheye.calibrate: Kannala-Brandt k1..k4, skew fixed, extrinsics recomputed."""
 
     name = "opencv-fisheye"
     model = "kannala-brandt"
     description = "OpenCV cv2.fisheye.calibrate: Kannala-Brandt k1..k4 (skew fixed; cannot see past 90 deg)"
-    solver = "OpenCV Gauss-Newton (cv2.fisheye), retried from several starts"  # for the report's method table
-    needs: tuple[str, ...] = ("planar_target",)  # its start (homographies of boards) needs coplanar points
-    min_views = 3
+    solver = "OpenCV Gauss-Newton (cv2.fisheye), retried from several starts"
+    max_angle_deg = 90.0  # its start and its projection go through x / z
     flags = _F.CALIB_RECOMPUTE_EXTRINSIC | _F.CALIB_FIX_SKEW  # CALIB_CHECK_COND off
     criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 300, 1e-14)
     FALLBACK_PX = 1.0
@@ -86,18 +85,13 @@ class OpenCVFisheye:
             if not (np.all(np.isfinite(r)) and np.all(np.isfinite(t))):
                 raise CalibrationFailed(f"non-finite pose for view {v.view}")
             poses[v.view] = make_T(rotvec_to_matrix(r), t)
-        cal = Calibration(method=self.name, model=self.model, params=params, T_cam_target=poses,
-                          views_used=[v.view for v in views], info=dict(info))
-        cal.info["opencv_rms_px"] = rms
-        cal.info["rmse_train_px"], cal.info["corners_outside_domain"] = training_rmse(cal, observations)
+        cal = self.result(observations, params, poses, {**info, "opencv_rms_px": rms})
         behind = sum(int(np.sum(transform_points(poses[v.view], v.object_points)[:, 2] <= 0)) for v in views)
         cal.info["corners_behind_image_plane"] = behind
         return cal
 
     def calibrate(self, observations: Observations) -> Calibration:
-        views, skipped = split_views(observations, _MIN_POINTS_PER_VIEW)
-        if len(views) < self.min_views:
-            raise CalibrationFailed(f"{self.name}: {len(views)} usable views, need {self.min_views}")
+        views, skipped = self.usable_views(observations, _MIN_POINTS_PER_VIEW)
         size = tuple(int(x) for x in observations.image_size)
         base_info = {"criteria": list(self.criteria), "views_dropped": skipped}
         tried: list[tuple[str, Calibration | None, str]] = []

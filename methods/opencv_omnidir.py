@@ -30,8 +30,8 @@ from omnibench.errors import CalibrationFailed
 from omnibench.observations import Observations
 
 from . import METHODS
-from .base import Calibration
-from .common import cv_error_line, split_views, training_rmse
+from .base import Calibration, Method
+from .common import cv_error_line
 
 _FIX_DISTORTION = (
     cv2.omnidir.CALIB_FIX_K1 | cv2.omnidir.CALIB_FIX_K2 | cv2.omnidir.CALIB_FIX_P1 | cv2.omnidir.CALIB_FIX_P2
@@ -46,16 +46,15 @@ def _flag_names(flags: int) -> list[str]:
 
 
 @METHODS.register("opencv-omnidir")
-class OpenCVOmnidir:
+class OpenCVOmnidir(Method):
     """cv2.omnidir.calibrate: Mei's model, k1 k2 p1 p2 free, skew fixed at 0."""
 
     name = "opencv-omnidir"
     model = "mei"
     description = "OpenCV cv2.omnidir.calibrate: Mei unified model + k1 k2 p1 p2 (skew fixed)"
-    solver = "OpenCV Gauss-Newton (cv2.omnidir), Li et al. 2013 initialisation"  # for the report's method table
-    needs: tuple[str, ...] = ("planar_target",)  # its start (homographies of boards) needs coplanar points
-    min_views = 3
+    solver = "OpenCV Gauss-Newton (cv2.omnidir), Li et al. 2013 initialisation"
     flags = cv2.omnidir.CALIB_FIX_SKEW
+    fixed_at_zero = ("s",)
     criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 1000, 1e-14)
 
     def __init__(self, unit_m: float = 1.0, criteria: tuple | None = None):
@@ -65,9 +64,7 @@ class OpenCVOmnidir:
             self.criteria = tuple(criteria)
 
     def calibrate(self, observations: Observations) -> Calibration:
-        views, skipped = split_views(observations, _MIN_POINTS_PER_VIEW)
-        if len(views) < self.min_views:
-            raise CalibrationFailed(f"{self.name}: {len(views)} usable views, need {self.min_views}")
+        views, skipped = self.usable_views(observations, _MIN_POINTS_PER_VIEW)
         scale = 1.0 / self.unit_m
         object_points = [(v.object_points * scale).reshape(1, -1, 3).astype(np.float64) for v in views]
         image_points = [v.image_points.reshape(1, -1, 2).astype(np.float64) for v in views]
@@ -116,12 +113,9 @@ class OpenCVOmnidir:
             "seconds": seconds,
             "iterations": None,  # cv2.omnidir does not report them
         }
-        cal = Calibration(method=self.name, model=self.model, params=params, T_cam_target=poses,
-                          views_used=used, info=info)
         # corners our Mei model calls invalid (past the xi > 1 limit or the
         # radial fold) are counted, not failed: OpenCV projects them anyway
-        cal.info["rmse_train_px"], cal.info["corners_outside_domain"] = training_rmse(cal, observations)
-        return cal
+        return self.result(observations, params, poses, info, views_used=used)
 
 
 @METHODS.register("opencv-omnidir-ucm")
@@ -131,6 +125,7 @@ class OpenCVOmnidirUCM(OpenCVOmnidir):
     name = "opencv-omnidir-ucm"
     description = "OpenCV cv2.omnidir.calibrate with distortion fixed at 0: pure unified model (fx fy cx cy xi)"
     flags = cv2.omnidir.CALIB_FIX_SKEW | _FIX_DISTORTION
+    fixed_at_zero = ("k1", "k2", "p1", "p2", "s")
 
 
 __all__ = ["OpenCVOmnidir", "OpenCVOmnidirUCM"]

@@ -25,29 +25,26 @@ from omnibench.errors import CalibrationFailed
 from omnibench.observations import Observations
 
 from . import METHODS
-from .base import Calibration
-from .common import cv_error_line, split_views, training_rmse
+from .base import Calibration, Method
+from .common import cv_error_line
 
 _MIN_POINTS_PER_VIEW = 6
 
 
 @METHODS.register("opencv-pinhole")
-class OpenCVPinhole:
+class OpenCVPinhole(Method):
     """cv2.calibrateCamera with the rational model (8 coefficients)."""
 
     name = "opencv-pinhole"
     model = "pinhole-rational"
     description = "OpenCV cv2.calibrateCamera, CALIB_RATIONAL_MODEL: pinhole + k1 k2 p1 p2 k3 k4 k5 k6"
-    solver = "OpenCV Levenberg-Marquardt (calibrateCamera)"  # for the report's method table
-    needs: tuple[str, ...] = ("planar_target",)  # its start (homographies of boards) needs coplanar points
-    min_views = 3
+    solver = "OpenCV Levenberg-Marquardt (calibrateCamera)"
+    max_angle_deg = 90.0  # x / z: nothing at or past 90 degrees off axis
     flags = cv2.CALIB_RATIONAL_MODEL
     criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
 
     def calibrate(self, observations: Observations) -> Calibration:
-        views, skipped = split_views(observations, _MIN_POINTS_PER_VIEW)
-        if len(views) < self.min_views:
-            raise CalibrationFailed(f"{self.name}: {len(views)} usable views, need {self.min_views}")
+        views, skipped = self.usable_views(observations, _MIN_POINTS_PER_VIEW)
         object_points = [v.object_points.astype(np.float32) for v in views]
         image_points = [v.image_points.astype(np.float32) for v in views]
         size = tuple(int(x) for x in observations.image_size)
@@ -66,10 +63,7 @@ class OpenCVPinhole:
         poses = {v.view: make_T(rotvec_to_matrix(np.ravel(r)), np.ravel(t)) for v, r, t in zip(views, rvecs, tvecs)}
         info = {"opencv_rms_px": float(rms), "flags": ["CALIB_RATIONAL_MODEL"], "criteria": list(self.criteria),
                 "views_dropped": skipped, "seconds": seconds, "iterations": None}  # OpenCV does not report them
-        cal = Calibration(method=self.name, model=self.model, params={k: float(x) for k, x in params.items()},
-                          T_cam_target=poses, views_used=[v.view for v in views], info=info)
-        cal.info["rmse_train_px"], cal.info["corners_outside_domain"] = training_rmse(cal, observations)
-        return cal
+        return self.result(observations, {k: float(x) for k, x in params.items()}, poses, info)
 
 
 __all__ = ["OpenCVPinhole"]

@@ -6,26 +6,31 @@ more than 90 degrees off axis are handled like any other.
 - :func:`pose_from_bearings`: linear pose from target points and bearings
   (homography DLT for a planar target, 3x4 DLT otherwise), with the
   constraint ``v_i x (T p_i) = 0``, valid for any bearing direction.
-- :func:`solve_pose`: the linear pose refined by least squares on the pixel
-  reprojection error through a :class:`~omnibench.methods.base.Calibration`.
+- :func:`solve_pose`: the linear pose refined on the pixel reprojection
+  error through a :class:`~omnibench.methods.base.Calibration`: the least-squares
+  room's reprojection problem with the intrinsics fixed (analytic Jacobians
+  from the model's ``project_jac``), solver ``minpack-lm``.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import least_squares
 
-from omnibench.conventions import make_T, rotvec_to_matrix, transform_points
+from omnibench.conventions import make_T, transform_points
 from omnibench.errors import CalibrationFailed
+from omnibench.so3 import skew
 
-from .refine import skew
+from .lsq import ReprojectionProblem, pose_matrix, run
+from .models import MODELS
 
 MIN_POINTS_PLANAR = 4
 MIN_POINTS_GENERAL = 6
 # A target is planar when its thinnest extent is below this fraction of its size.
 _PLANAR_RTOL = 1e-9
-# Residual given to points that leave the model's domain during refinement.
-_OUT_OF_DOMAIN_PX = 1e4
+# the pose refinement's solver (methods/lsq/solvers.py), pinned: MINPACK's QR
+# steps on 6 unknowns, converged to the last digits
+POSE_SOLVER = "minpack-lm"
+_POSE_TOL = 1e-15
 
 
 def _nearest_rotation(M: np.ndarray) -> np.ndarray:
@@ -130,13 +135,13 @@ def pose_from_bearings(object_points, bearings) -> np.ndarray:
 def solve_pose(calibration, object_points, image_points, T_init=None) -> np.ndarray:
     """Pose ``T_cam_target`` (4x4) of a view with the intrinsics held fixed.
 
-    calibration: a :class:`~omnibench.methods.base.Calibration` (anything with
-    ``project`` and ``unproject``); object_points ``(N, 3)`` metres;
-    image_points ``(N, 2)`` pixels. Pixels are lifted to bearings with
+    calibration: a :class:`~omnibench.methods.base.Calibration` (its model
+    and parameter vector); object_points ``(N, 3)`` metres; image_points
+    ``(N, 2)`` pixels. Pixels are lifted to bearings with
     ``calibration.unproject``, :func:`pose_from_bearings` gives the start
     (unless ``T_init`` is given), and the 6-DoF pose is refined by
-    Levenberg-Marquardt on the pixel reprojection error through
-    ``calibration.project``.
+    Levenberg-Marquardt (:data:`POSE_SOLVER`) on the pixel reprojection error:
+    the reprojection problem of the least-squares room with no intrinsic free.
 
     Raises CalibrationFailed with a reason for too few valid points (4 planar,
     6 otherwise) or when the refinement fails.
@@ -151,23 +156,16 @@ def solve_pose(calibration, object_points, image_points, T_init=None) -> np.ndar
         raise CalibrationFailed("pose: no pixel could be unprojected by the model")
     p, q, v = p[valid], q[valid], v[valid]
     T0 = pose_from_bearings(p, v) if T_init is None else np.asarray(T_init, dtype=float)
-    R0, t0 = T0[:3, :3], T0[:3, 3]
-
-    def residuals(x):
-        R = rotvec_to_matrix(x[:3]) @ R0
-        q_hat, ok = calibration.project(p @ R.T + t0 + x[3:])
-        r = q_hat - q
-        r[~ok] = _OUT_OF_DOMAIN_PX
-        return r.reshape(-1)
-
+    model = MODELS.get(calibration.model)
+    params = calibration.param_vector
+    problem = ReprojectionProblem(model, p, q, np.zeros(len(p), int), params, np.zeros(len(params), bool), [T0])
     try:
-        res = least_squares(residuals, np.zeros(6), method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, x_scale="jac")
+        sol = run(problem, POSE_SOLVER, max_nfev=None, tol=_POSE_TOL)
     except (ValueError, np.linalg.LinAlgError) as e:
         raise CalibrationFailed(f"pose: refinement failed ({e})") from None
-    if not np.all(np.isfinite(res.x)) or res.status <= 0:
-        raise CalibrationFailed(f"pose: refinement failed ({res.message})")
-    R = rotvec_to_matrix(res.x[:3]) @ R0
-    T = make_T(R, t0 + res.x[3:])
+    if not np.all(np.isfinite(sol.x)) or sol.status <= 0:
+        raise CalibrationFailed(f"pose: refinement failed ({sol.message})")
+    T = pose_matrix(sol.x)
     _, ok = calibration.project(transform_points(T, p))
     if not ok.all():
         raise CalibrationFailed(f"pose: {int((~ok).sum())} points leave the model's domain at the solution")

@@ -41,7 +41,8 @@ lifting of ``(X, Y, Z, 1)``)::
    says which was kept; ``|fx|`` compares with the equivalent model.
 5. The refinement: the poses with ``K`` and ``xi`` fixed, then everything,
    by Levenberg-Marquardt on the reprojection error (analytic sparse
-   Jacobian, poses eliminated: :func:`~omnibench.methods.refine.refine`),
+   Jacobian, poses eliminated: the ``schur-lm`` solver of
+   :mod:`~omnibench.methods.lsq`),
    in the unified model ``ucm``; the paper's extra distortion terms are not
    estimated (omnibench's central rigs have none).
 
@@ -75,16 +76,17 @@ from omnibench.observations import Observations
 
 from . import METHODS
 from .ba_init import F_GRID, view_score
-from .base import Calibration
-from .common import split_views, training_rmse
-from .gasparini_2009 import image_normaliser, sphere_intrinsics
+from .base import Calibration, Method
+from .common import split_views
+from .gasparini_2009 import closer_of_ray_pose, image_normaliser, sphere_intrinsics
 from .lifted import (factor_sphere_rows, hartley_normaliser, homogeneous, lift_matrix, lift_points,
                      lifted_dlt, pair_weights, un_v_sym)
 from .models import MODELS
-from .pose import pose_from_bearings
-from .refine import refine
+from .lsq import refine
 
 _MIN_POINTS_PER_VIEW = 20  # 59 unknowns, 3 equations per point
+# the named solver (methods/lsq/solvers.py) of the refinement, pinned
+REFINE_SOLVER = "schur-lm"
 # a view's points must not lie on one quadric (one or two planes): smallest over largest
 # singular value of their normalised liftings
 _QUADRIC_RTOL = 1e-6
@@ -163,18 +165,8 @@ def linear_calibration(views, image_size):
     mirror = bool(np.median(sq[1]) < np.median(sq[0]))
     params, poses = (params_rev, reversed_) if mirror else (params, direct)
     out, errors = [], []
-    ucm = MODELS.get("ucm")
     for v, T in zip(views, poses):
-        e = _rmse(params, v, T)
-        # the pose also follows linearly from the back-projected rays: keep the closer
-        bearings, ok = ucm.unproject(params, v.image_points)
-        try:
-            T2 = pose_from_bearings(v.object_points[ok], bearings[ok])
-            e2 = _rmse(params, v, T2)
-            if e2 < e:
-                T, e = T2, e2
-        except CalibrationFailed:
-            pass
+        T, e = closer_of_ray_pose(params, v, T, _rmse(params, v, T))
         out.append(T)
         errors.append(e)
     info = {"skew": float(K[0, 1]), "xi2_per_view": xi2.tolist(), "dlt_singular_ratio": conds,
@@ -212,7 +204,7 @@ def focal_scan(views, image_size):
 
 
 @METHODS.register("puig-2011-dlt")
-class Puig2011DLT:
+class Puig2011DLT(Method):
     """Puig et al. 2011: lifted 6x10 P_cata by DLT on a 3D target, decomposition, then refinement."""
 
     name = "puig-2011-dlt"
@@ -221,7 +213,7 @@ class Puig2011DLT:
                    "IAC + decomposition, LM refinement (UCM; a focal-scan start where it does better)")
     solver = "lifted 3D DLT + IAC start (or a focal scan), Levenberg-Marquardt on the reprojection error"
     criterion = "reprojection error (px)"
-    needs: tuple[str, ...] = ("3d_target",)
+    needs: tuple[str, ...] = ("3d_target",)  # a board's points lie on one quadric: P_cata is not unique
     min_views = 1
 
     def __init__(self, refine: bool = True, max_nfev: int = 200):
@@ -268,7 +260,7 @@ class Puig2011DLT:
                 stage = {}
                 try:
                     p1, T1 = refine(ucm, views, p0, np.zeros(5, bool), T0, f"1: poses (K, xi fixed), from the {name}",
-                                    stage, self.name, max_nfev=self.max_nfev)
+                                    stage, self.name, REFINE_SOLVER, max_nfev=self.max_nfev)
                 except CalibrationFailed as e:
                     costs[name] = str(e)
                     continue
@@ -281,14 +273,11 @@ class Puig2011DLT:
                 raise CalibrationFailed(f"{self.name}: no start could be refined: {costs}")
             _, info["start"], params, poses = best
             params, poses = refine(ucm, views, params, np.ones(5, bool), poses, "2: K + xi + poses",
-                                   info, self.name, max_nfev=self.max_nfev)
+                                   info, self.name, REFINE_SOLVER, max_nfev=self.max_nfev)
             info["mirror_reversed"] = bool(params[0] < 0)
         info["seconds"] = time.perf_counter() - t_start
-        cal = Calibration(method=self.name, model="ucm", params=MODELS.get("ucm").params_to_dict(params),
-                          T_cam_target={v.view: T for v, T in zip(views, poses)},
-                          views_used=[v.view for v in views], info=info)
-        cal.info["rmse_train_px"], cal.info["corners_outside_domain"] = training_rmse(cal, observations)
-        return cal
+        return self.result(observations, params, {v.view: T for v, T in zip(views, poses)}, info,
+                           views_used=[v.view for v in views])
 
 
 __all__ = ["Puig2011DLT", "cata_projection_matrix", "decompose", "hartley_normaliser",

@@ -23,7 +23,8 @@ gives three equations, and:
    half around the best centre four times;
 4. **non-linear refinement** of ``fx fy cx cy a2..aN`` and every pose on the
    reprojection error (Levenberg-Marquardt, analytic Jacobian, the poses
-   eliminated by the Schur complement: :mod:`~omnibench.methods.refine`).
+   eliminated by the Schur complement: the ``schur-lm`` solver of
+   :mod:`~omnibench.methods.lsq`).
 
 Steps 1-3 assume square pixels (``fx = fy``, as OCamCalib's start does); step 4
 frees them. The linear algebra runs in pixels divided by half the image
@@ -48,11 +49,10 @@ from omnibench.errors import CalibrationFailed
 from omnibench.observations import Observations
 
 from . import METHODS
-from .base import Calibration
-from .common import split_views, training_rmse
+from .base import Calibration, Method
 from .models import MODELS
 from .models.scaramuzza import MAX_DEGREE
-from .refine import refine
+from .lsq import OUT_OF_DOMAIN_PX, refine
 
 _MIN_POINTS_PER_VIEW = 6
 _GRID = 5
@@ -60,7 +60,8 @@ _GRID_LEVELS = 5
 _GRID_HALF_WIDTH = 0.10  # of the smaller image side
 # the linear start and the centre search stop at this degree (see the module docstring)
 _LINEAR_DEGREE = 3
-_MISS_PX = 1e3  # error given to corners the linear model cannot project (centre search)
+# the named solver (methods/lsq/solvers.py) of the refinement, pinned
+REFINE_SOLVER = "schur-lm"
 
 
 class _Stacked:
@@ -170,24 +171,22 @@ def params_from_poly(poly, centre, scale, degree):
 
 
 def _score(model, data: _Stacked, params, poses) -> float:
-    """Reprojection RMSE (px), corners outside the domain counted at ``_MISS_PX``."""
+    """Reprojection RMSE (px), corners outside the domain counted at ``OUT_OF_DOMAIN_PX``."""
     T = np.array(poses)[data.view]
     p = np.einsum("nij,nj->ni", T[:, :3, :3], data.X) + T[:, :3, 3]
     q, ok = model.project(params, p)
-    e2 = np.where(ok, np.sum((q - data.q) ** 2, axis=1), _MISS_PX**2)
-    return float(np.sqrt(np.mean(np.minimum(e2, _MISS_PX**2))))
+    e2 = np.where(ok, np.sum((q - data.q) ** 2, axis=1), OUT_OF_DOMAIN_PX**2)
+    return float(np.sqrt(np.mean(np.minimum(e2, OUT_OF_DOMAIN_PX**2))))
 
 
 @METHODS.register("scaramuzza-2006")
-class Scaramuzza2006:
+class Scaramuzza2006(Method):
     """OCamCalib: linear extrinsics and polynomial, centre search, non-linear refinement."""
 
     name = "scaramuzza-2006"
     model = "scaramuzza"
     description = "Scaramuzza 2006 (OCamCalib): Taylor polynomial, linear 2-step + centre search + refinement"
-    solver = "linear least squares + centre search + Levenberg-Marquardt"  # for the report's method table
-    needs: tuple[str, ...] = ("planar_target",)  # its start (homographies of boards) needs coplanar points
-    min_views = 3
+    solver = "linear least squares + centre search + Levenberg-Marquardt"
 
     def __init__(self, degree: int = 4, refine: bool = True, max_nfev: int = 200):
         if not 2 <= int(degree) <= MAX_DEGREE:
@@ -226,9 +225,7 @@ class Scaramuzza2006:
 
     def calibrate(self, observations: Observations) -> Calibration:
         t_start = time.perf_counter()
-        views, skipped = split_views(observations, _MIN_POINTS_PER_VIEW)
-        if len(views) < self.min_views:
-            raise CalibrationFailed(f"{self.name}: {len(views)} usable views, need {self.min_views}")
+        views, skipped = self.usable_views(observations, _MIN_POINTS_PER_VIEW)
         cls = MODELS.get(self.model)
         info = {"degree": self.degree, "views_dropped": list(skipped)}
         t0 = time.perf_counter()
@@ -240,13 +237,10 @@ class Scaramuzza2006:
             for degree in sorted({min(self.degree, _LINEAR_DEGREE), self.degree}):
                 free = np.array([True] * 4 + [k <= degree for k in range(2, MAX_DEGREE + 1)])
                 params, poses = refine(cls, views, params, free, poses, f"joint-degree-{degree}", info,
-                                       self.name, max_nfev=self.max_nfev)
+                                       self.name, REFINE_SOLVER, max_nfev=self.max_nfev)
         info["seconds"] = time.perf_counter() - t_start
-        cal = Calibration(method=self.name, model=self.model, params=cls.params_to_dict(params),
-                          T_cam_target={v.view: T for v, T in zip(views, poses)},
-                          views_used=[v.view for v in views], info=info)
-        cal.info["rmse_train_px"], cal.info["corners_outside_domain"] = training_rmse(cal, observations)
-        return cal
+        return self.result(observations, params, {v.view: T for v, T in zip(views, poses)}, info,
+                           views_used=[v.view for v in views])
 
 
 __all__ = ["Scaramuzza2006", "linear_fit", "params_from_poly"]

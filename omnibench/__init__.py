@@ -10,7 +10,8 @@ The package is split into rooms (see ``docs/ARCHITECTURE.md``):
 
 Shared by all of them: :mod:`omnibench.conventions` (frames, pixels, units),
 :mod:`omnibench.registry`, :mod:`omnibench.errors`, :mod:`omnibench.dataset`
-(the ``omnibench.dataset/1`` folder format) and :mod:`omnibench.observations`.
+(the ``omnibench.dataset/1`` folder format), :mod:`omnibench.observations`
+and the detection room :mod:`omnibench.detect` (one detector per target kind).
 """
 
 __version__ = "0.1.0"

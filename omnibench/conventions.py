@@ -6,8 +6,9 @@ Frames
   z forward (OpenCV's).
 - Rig frame: defined per rig kind, in that rig's module docstring. For the
   fisheye rigs it is the camera frame; for the catadioptric rigs it is the
-  mirror frame (origin at the mirror's inner focus, z along the mirror axis,
-  pointing from the camera towards the mirror).
+  mirror frame (z along the mirror axis, pointing from the camera towards the
+  mirror; origin at the mirror's inner focus, or the sphere's centre, or the
+  cone's apex). Each rig class names its kind in ``Rig.frame``.
 - Target frame: origin at the first inner corner of the chessboard, x along
   the corner columns, y along the corner rows, z = 0 on the board, +z the
   side the printed pattern faces.
@@ -18,7 +19,8 @@ Transforms
 a-coordinates: ``p_a = T_a_b @ p_b`` (``p_a = R p_b + t``). So
 ``T_rig_target`` places the target in the rig frame and
 ``T_a_c = T_a_b @ T_b_c``. Rotation vectors (axis times angle, radians) are
-Rodrigues' vectors, as in OpenCV.
+Rodrigues' vectors, as in OpenCV (:mod:`omnibench.so3` converts
+them and gives their Jacobians).
 
 Pixels
 ------
@@ -45,34 +47,8 @@ from __future__ import annotations
 
 import numpy as np
 
-
-def rotvec_to_matrix(rvec) -> np.ndarray:
-    """Rodrigues: rotation vector ``(3,)`` (radians) to a 3x3 rotation matrix."""
-    r = np.asarray(rvec, dtype=float).reshape(3)
-    theta = float(np.linalg.norm(r))
-    if theta < 1e-15:
-        return np.eye(3)
-    k = r / theta
-    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + np.sin(theta) * K + (1.0 - np.cos(theta)) * (K @ K)
-
-
-def matrix_to_rotvec(R) -> np.ndarray:
-    """Inverse of :func:`rotvec_to_matrix` for a proper rotation ``(3, 3)``."""
-    R = np.asarray(R, dtype=float)
-    cos = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
-    theta = np.arccos(cos)
-    if theta < 1e-12:
-        return np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / 2.0
-    if np.pi - theta < 1e-6:
-        # near 180 degrees: axis from the symmetric part
-        S = (R + np.eye(3)) / 2.0
-        axis = np.sqrt(np.clip(np.diag(S), 0.0, None))
-        i = int(np.argmax(axis))
-        axis = S[i] / np.sqrt(S[i, i])
-        return axis * theta
-    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    return w * theta / (2.0 * np.sin(theta))
+# Rodrigues once, in omnibench.so3 (the least-squares room's Jacobians use the same formulas)
+from .so3 import matrix_to_rotvec, rotvec_to_matrix  # noqa: F401  (part of this module's interface)
 
 
 def make_T(R, t) -> np.ndarray:

@@ -4,9 +4,9 @@ So that a person can look at a rendered (or ingested) set before trusting any
 number computed from it. ``DIR/contact_sheet.png``: one tile per view,
 left to right then top to bottom, each labelled with its index. On each tile
 the exact corners (``q_true``) are green dots; where the detector ran
-(``detect=True``) the detected corners are red crosses and the label says how
-many were found. Stored observed corners (``q_obs``, real images) are drawn
-as red crosses too.
+(``detect=True``) what it found (all of it, also points that match no true
+corner) are red crosses and the label says how many. Stored observed corners
+(``q_obs``, real images) are drawn as red crosses too.
 """
 
 from __future__ import annotations
@@ -22,28 +22,18 @@ GREEN, RED, YELLOW = (60, 200, 60), (40, 40, 230), (0, 220, 255)  # BGR
 
 
 def _detected(ds) -> dict[int, np.ndarray]:
-    """Detected points per view index, ``(M, 2)`` pixels (views the detector missed are absent)."""
-    if ds.target.get("kind", "chessboard") == "chessboard":
-        from omnibench.observe import observe
-
-        obs = observe(ds, "images")
-        return {v.view: np.asarray(v.image_points, dtype=float) for v in obs.views}
+    """What the target's detector (:func:`omnibench.detect.detect_target`) found per view index, ``(M, 2)``
+    pixels before any matching to ``q_true`` (views it missed are absent)."""
     import cv2
 
-    from .detect import detect_chessboards, detect_circle_grid
+    from omnibench.detect import detect_target
 
-    t, out = ds.target, {}
+    out = {}
     for view in ds.views:
         gray = cv2.imread(str(ds.image_path(view)), cv2.IMREAD_GRAYSCALE)
-        if gray is None:
-            continue
-        if t["kind"] == "circle-grid":
-            found = detect_circle_grid(gray, t["grid"], t["asymmetric"])
-            found = [] if found is None else [found]
-        else:  # corner-cube: its three faces
-            found = detect_chessboards(gray, t["inner_corners"], 3)
-        if found:
-            out[view.index] = np.concatenate(found)
+        found = None if gray is None else detect_target(gray, ds.target, ds.real)
+        if found is not None:
+            out[view.index] = found
     return out
 
 

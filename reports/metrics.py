@@ -165,17 +165,13 @@ def projection_diff(cal_a, cal_b, q: np.ndarray) -> dict:
             "projection_diff_max_px": float(finite.max()) if finite.size else float("nan"), "diff_px": diff}
 
 
-# Which equivalent-model blocks a calibrated model's parameters can be compared with.
-_COMPARABLE = {"mei": "ucm", "ucm": "ucm", "ucm-tilt-brown": "ucm", "kannala-brandt": "kannala-brandt",
-               "double-sphere": "double-sphere", "eucm": "eucm"}
-
-
 def parameter_errors(model: str, params: dict, equivalent: dict) -> dict[str, float]:
     """``xi_abs_err``, ``alpha_abs_err``, ``f_rel_err``, ``c_err_px`` against the rig's equivalent model.
 
     ``f`` and ``xi`` are compared only when the calibrated model belongs to the
-    same family as an equivalent block (``mei`` with ``ucm``; a focal length of
-    another model means something else). The principal point is physical, so
+    same family as an equivalent block (the model's ``family``, declared in its
+    file: ``mei`` with ``ucm``; a focal length of another model means
+    something else). The principal point is physical, so
     ``c_err_px`` is given against any equivalent block. NaN where nothing
     compares. Focal lengths are compared in magnitude (the sign of ``fx``
     only says which way the image is reversed).
@@ -184,7 +180,9 @@ def parameter_errors(model: str, params: dict, equivalent: dict) -> dict[str, fl
            "c_err_px": float("nan")}
     if not equivalent:
         return out
-    key = _COMPARABLE.get(model)
+    from omnibench.methods.models import MODELS
+
+    key = MODELS.get(model).family
     ref = equivalent.get(key) if key else None
     anyref = ref or next(iter(equivalent.values()))
     out["c_err_px"] = float(np.hypot(params["cx"] - anyref["cx"], params["cy"] - anyref["cy"]))

@@ -6,7 +6,6 @@ calibration image runs every view in turn and the report draws it.
 """
 
 import json
-import textwrap
 
 import pandas as pd
 import pytest
@@ -18,33 +17,13 @@ from omnibench.methods import METHODS
 from omnibench.methods.base import build_method
 from omnibench.reports.report import write_report
 
-SUITE = """\
-[suite]
-name = "single"
-seed = 3
-views = 5
-heldout_fraction = 0.2
-methods = ["gasparini-2009"]
+from suite_text import suite_toml
 
-[suite.crossval]
-enabled = true
-subsets = 2
-rigs = ["para"]
-
-[[suite.observations]]
-mode = "points"
-sigma_px = 0.3
-
-[[rigs]]
-name = "para"
-[rigs.rig]
-kind = "paracatadioptric"
-
-[[methods]]
-name = "gasparini-2009-single"
-kind = "gasparini-2009"
-iac = "para-null-space"
-"""
+SUITE = suite_toml("single", seed=3, views=5, heldout_fraction=0.2, methods=["gasparini-2009"],
+                   crossval={"enabled": True, "subsets": 2, "rigs": ["para"]}, observations=[0.3],
+                   rigs={"para": {"rig": {"kind": "paracatadioptric"}}},
+                   method_tables=[{"name": "gasparini-2009-single", "kind": "gasparini-2009",
+                                   "iac": "para-null-space"}])
 
 
 def test_build_method_passes_constructor_options():
@@ -83,7 +62,7 @@ def test_crossval_filters_are_validated(tmp_path, line, pattern):
 
 def test_single_image_stage_and_figure(tmp_path):
     p = tmp_path / "s.toml"
-    p.write_text(textwrap.dedent(SUITE))
+    p.write_text(SUITE)
     out = tmp_path / "out"
     run_suite(load_suite(p), out, quiet=True, jobs=1, cache_dir=tmp_path / "cache")
     df = pd.read_parquet(out / "results.parquet")
@@ -104,27 +83,12 @@ def test_single_image_stage_and_figure(tmp_path):
 def test_target_decides_which_methods_run(tmp_path):
     """A corner cube runs the 3D-target method and skips the board methods, with reasons."""
     p = tmp_path / "s.toml"
-    p.write_text(textwrap.dedent("""\
-        [suite]
-        name = "cube"
-        seed = 4
-        views = 4
-        heldout_fraction = 0.25
-        methods = ["puig-2011-dlt", "opencv-omnidir", "jeng-tsai-2008"]
-        [[suite.observations]]
-        mode = "points"
-        [[rigs]]
-        name = "para-cube"
-        [rigs.rig]
-        kind = "paracatadioptric"
-        [rigs.target]
-        kind = "corner-cube"
-        inner_corners = [5, 5]
-        [[rigs]]
-        name = "para-board"
-        [rigs.rig]
-        kind = "paracatadioptric"
-        """))
+    para = {"kind": "paracatadioptric"}
+    p.write_text(suite_toml(
+        "cube", seed=4, views=4, heldout_fraction=0.25, methods=["puig-2011-dlt", "opencv-omnidir", "jeng-tsai-2008"],
+        observations=[{"mode": "points"}],
+        rigs={"para-cube": {"rig": para, "target": {"kind": "corner-cube", "inner_corners": [5, 5]}},
+              "para-board": {"rig": para}}))
     df = run_suite(load_suite(p), tmp_path / "out", quiet=True, jobs=1, cache_dir=tmp_path / "cache")
     st = {(r.rig, r.method): (r.status, r.reason) for r in df.itertuples()}
     assert st[("para-cube", "puig-2011-dlt")][0] == "ok"
@@ -139,21 +103,9 @@ def test_target_decides_which_methods_run(tmp_path):
 
 def test_noise_sweep_runs_one_observation_per_sigma(tmp_path):
     p = tmp_path / "s.toml"
-    p.write_text(textwrap.dedent("""\
-        [suite]
-        name = "noise"
-        seed = 5
-        views = 5
-        methods = ["ba-ucm"]
-        [[suite.observations]]
-        mode = "images"
-        [[sweeps]]
-        name = "noise"
-        field = "sigma_px"
-        values = [0.0, 0.5, 1.0]
-        [sweeps.rig]
-        kind = "paracatadioptric"
-        """))
+    sweep = {"name": "noise", "field": "sigma_px", "values": [0.0, 0.5, 1.0], "rig": {"kind": "paracatadioptric"}}
+    p.write_text(suite_toml("noise", seed=5, views=5, methods=["ba-ucm"], observations=[{"mode": "images"}],
+                            rigs={}, sweeps=[sweep]))
     out = tmp_path / "out"
     df = run_suite(load_suite(p), out, quiet=True, jobs=1, cache_dir=tmp_path / "cache")
     main = df[df["split"] == "main"].sort_values("sigma_px")

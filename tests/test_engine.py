@@ -1,7 +1,6 @@
 """The benchmark engine: cache, parallel and Dask runs, failure isolation, resume, checks."""
 
 import ctypes
-import json
 import math
 import os
 import signal
@@ -9,7 +8,6 @@ import subprocess
 import sys
 import time
 
-import numpy as np
 import pandas as pd
 import pytest
 
@@ -20,36 +18,19 @@ from omnibench.errors import CalibrationFailed, ConfigError
 from omnibench.methods import METHODS
 from omnibench.methods.opencv_omnidir import OpenCVOmnidirUCM
 
-SUITE = """\
-[suite]
-name = "engine"
-seed = 11
-views = 8
-heldout_fraction = 0.25
-timeout_s = 20
-methods = [{methods}]
-"""
-OBSERVATION = """
-[[suite.observations]]
-mode = "points"
-sigma_px = {sigma}
-"""
-RIGS = {
-    "hyper": '\n[[rigs]]\nname = "hyper"\n[rigs.rig]\nkind = "hypercatadioptric"\n',
-    "fish": '\n[[rigs]]\nname = "fish"\n[rigs.rig]\nkind = "fisheye"\nfov_deg = 170.0\n',
-}
-METHODS_OK = '"opencv-omnidir-ucm", "opencv-fisheye"'
+from suite_text import suite_toml, write_suite_file
+
+#: the engine's suite: two methods, two rigs, two noise levels (8 runs)
+ENGINE = dict(seed=11, views=8, heldout_fraction=0.25, timeout_s=20)
+RIGS = {"hyper": {"rig": {"kind": "hypercatadioptric"}}, "fish": {"rig": {"kind": "fisheye", "fov_deg": 170.0}}}
+METHODS_OK = ["opencv-omnidir-ucm", "opencv-fisheye"]
 
 
-def write_suite(tmp_path, methods=METHODS_OK, rigs=("hyper", "fish"), sigmas=(0.0, 0.5), **replace):
-    text = SUITE.format(methods=methods) + "".join(OBSERVATION.format(sigma=s) for s in sigmas) \
-        + "".join(RIGS[r] for r in rigs)
-    for old, new in replace.items():
-        assert old in text, old
-        text = text.replace(old, new)
-    p = tmp_path / "s.toml"
-    p.write_text(text)
-    return p
+def write_suite(tmp_path, methods=METHODS_OK, rigs=("hyper", "fish"), sigmas=(0.0, 0.5), **fields):
+    """The engine's suite at ``tmp_path/s.toml``; ``fields`` replace [suite] fields or add tables (``target``)."""
+    text = suite_toml("engine", **{**ENGINE, **fields}, methods=methods, observations=sigmas,
+                      rigs={r: RIGS[r] for r in rigs})
+    return write_suite_file(tmp_path, text)
 
 
 def metric_columns(df):
@@ -138,8 +119,8 @@ def bad_methods():
 
 def test_misbehaving_methods_become_rows(bad_methods, tmp_path):
     """A 2 s CPU-time limit (the reference method needs about 0.3 s of CPU, whatever the machine's load)."""
-    methods = ", ".join(f'"{m}"' for m in ["opencv-omnidir-ucm"] + [b for b in BAD if b != "bad-hang"])
-    suite = write_suite(tmp_path, methods, rigs=("hyper",), sigmas=(0.0,), **{"timeout_s = 20": "timeout_s = 2"})
+    methods = ["opencv-omnidir-ucm"] + [b for b in BAD if b != "bad-hang"]
+    suite = write_suite(tmp_path, methods, rigs=("hyper",), sigmas=(0.0,), timeout_s=2)
     df = run_suite(load_suite(suite), tmp_path / "out", quiet=True, jobs=2, use_cache=False)
     by = {m: g for m, g in df.groupby("method")}
     assert (by["opencv-omnidir-ucm"].status == "ok").all()
@@ -157,8 +138,7 @@ def test_misbehaving_methods_become_rows(bad_methods, tmp_path):
 
 
 def test_wall_clock_cap_stops_a_method_that_waits(bad_methods, tmp_path):
-    suite = write_suite(tmp_path, '"bad-hang"', rigs=("hyper",), sigmas=(0.0,),
-                        **{"timeout_s = 20": "timeout_s = 20\nwall_timeout_s = 3"})
+    suite = write_suite(tmp_path, ["bad-hang"], rigs=("hyper",), sigmas=(0.0,), wall_timeout_s=3)
     df = run_suite(load_suite(suite), tmp_path / "out", quiet=True, jobs=1, use_cache=False)
     assert (df.status == "timeout").all() and df.reason.str.contains("wall-clock limit of 3 s").all()
     assert (df.cpu_s < 20).all()
@@ -207,7 +187,7 @@ def test_killed_run_resumes_without_redoing(first_run, tmp_path):
 
 # -- bad input: clear errors, no partial output --------------------------------------------
 def test_board_no_view_can_see(tmp_path):
-    suite = write_suite(tmp_path, **{'[[rigs]]\nname = "hyper"': '[target]\ninner_corners = [120, 90]\n\n[[rigs]]\nname = "hyper"'})
+    suite = write_suite(tmp_path, target={"inner_corners": [120, 90]})
     with pytest.raises(ConfigError, match="no board pose found"):
         run_suite(load_suite(suite), tmp_path / "out", quiet=True, use_cache=False)
     assert not (tmp_path / "out" / "results.parquet").exists()
@@ -235,7 +215,7 @@ def test_corrupt_or_missing_image(tmp_path):
 
 
 def test_too_few_views_for_a_method(tmp_path):
-    suite = write_suite(tmp_path, **{"views = 8": "views = 3", "heldout_fraction = 0.25": "heldout_fraction = 0.4"})
+    suite = write_suite(tmp_path, views=3, heldout_fraction=0.4)
     df = run_suite(load_suite(suite), tmp_path / "out", quiet=True, use_cache=False)
     assert (df.status == "failed").all()
     assert df.reason.str.contains("2 training views, method needs 3").all()

@@ -12,26 +12,12 @@ import pytest
 
 from omnibench.fingerprint import closure, fingerprint
 
+from suite_text import suite_toml
+
 ROOT = Path(__file__).resolve().parent.parent
 ROOMS = ("methods", "renderers", "reports", "bench", "interop")  # installed as omnibench.<room>
 
-SUITE = """\
-[suite]
-name = "fingerprint"
-seed = 3
-views = 6
-heldout_fraction = 0.34
-methods = ["opencv-omnidir-ucm", "ba-ucm"]
-
-[[suite.observations]]
-mode = "points"
-sigma_px = 0.5
-
-[[rigs]]
-name = "hyper"
-[rigs.rig]
-kind = "hypercatadioptric"
-"""
+SUITE = suite_toml("fingerprint", seed=3, views=6, heldout_fraction=0.34, methods=["opencv-omnidir-ucm", "ba-ucm"])
 
 # runs the suite with the package found first on PYTHONPATH (the copy) and prints what ran
 RUN = textwrap.dedent("""
@@ -88,9 +74,8 @@ def test_edited_method_source_is_a_cache_miss(package_copy):
     assert _run(root, "o3")["calibrations_run"] == 0
 
     # a changed line (a 2 % focal bias after the solve) with no version bump: a miss, and the rows move
-    _edit(ba, "        cal = Calibration(method=self.name, model=self.model, params=cls.params_to_dict(params),",
-          "        params = params.copy(); params[:2] *= 1.02\n"
-          "        cal = Calibration(method=self.name, model=self.model, params=cls.params_to_dict(params),")
+    _edit(ba, "        return self.result(observations, params, ",
+          "        params = params.copy(); params[:2] *= 1.02\n        return self.result(observations, params, ")
     edited = _run(root, "o4")
     assert edited["calibrations_run"] >= 1 and edited["misses"]["calibrations"] >= 1
     assert edited["misses"]["datasets"] == 0  # the renderer did not change: its entries still hit

@@ -10,34 +10,24 @@ import numpy as np
 import pytest
 
 import test_models as generic
-from omnibench.conventions import transform_points
 from omnibench.methods import METHODS
 from omnibench.methods.gasparini_2009 import (
     calibration_matrix, catadioptric_homography, decompose, iac_from_circular_points, iac_from_null_space,
     image_normaliser, pose_from_G)
 from omnibench.methods.lifted import lift_matrix, lift_points, un_v_sym
 from omnibench.methods.models import MODELS
-from omnibench.methods.refine import skew
-from omnibench.observations import Observations, ViewObservation
-from omnibench.renderers.poses import PoseSampler
-from omnibench.renderers.render import ground_truth
 from omnibench.renderers.rigs import RIGS
-from omnibench.renderers.targets import Chessboard
+from omnibench.so3 import skew
+
+from board_views import board_observations, heldout_rmse_px
 
 MODEL = MODELS.get("ucm-tilt-brown")
 
 
 def rig_observations(kind, spec, n_views, seed, sigma=0.0):
-    """Exact (or noisy) corners of a rig's board views, and the rig and the true poses."""
+    """The rig ``kind`` built from ``spec``, exact (or noisy) corners of its board views, the true poses."""
     rig = RIGS.get(kind)(spec)
-    target = Chessboard({"inner_corners": [9, 6], "square_m": 0.04})
-    poses = PoseSampler(rig, target).sample(n_views, np.random.default_rng(seed))
-    rng = np.random.default_rng(seed + 1000)
-    views = []
-    for k, g in enumerate(ground_truth(rig, target, poses)):
-        q = g["q"] + sigma * rng.standard_normal(g["q"].shape)
-        views.append(ViewObservation(k, target.points, q, np.arange(len(target.points))))
-    return rig, Observations(image_size=rig.image_size, views=views, target={"kind": "chessboard"}), poses
+    return (rig, *board_observations(rig, n_views, seed, sigma))
 
 
 def ucm_truth(rig):
@@ -199,17 +189,8 @@ def test_free_distortion_stays_exact(para):
 def test_noisy_heldout_matches_opencv_omnidir():
     rig, obs, _ = rig_observations("paracatadioptric", {}, 16, seed=6, sigma=0.5)
     train, held = obs.subset(obs.view_ids[:11]), obs.subset(obs.view_ids[11:])
-
-    def heldout(cal):
-        sq = []
-        for v in held.views:
-            q, ok = cal.project(transform_points(cal.solve_pose(v), v.object_points))
-            assert ok.all()
-            sq.append(np.sum((q - v.image_points) ** 2, axis=1))
-        return float(np.sqrt(np.mean(np.concatenate(sq))))
-
-    ours = heldout(METHODS.get("gasparini-2009")().calibrate(train))
-    opencv = heldout(METHODS.get("opencv-omnidir")().calibrate(train))
+    ours = heldout_rmse_px(METHODS.get("gasparini-2009")().calibrate(train), held)
+    opencv = heldout_rmse_px(METHODS.get("opencv-omnidir")().calibrate(train), held)
     assert ours < 1.2 * opencv
 
 

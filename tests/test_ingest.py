@@ -102,7 +102,7 @@ def test_detector_rejects_a_grid_shifted_onto_the_board_edge():
     """VMRImage6: findChessboardCornersSB alone returns a grid one column off (outer L-corners)."""
     import cv2
 
-    from omnibench.interop.detect import detect_real
+    from omnibench.detect.real_chessboard import detect_real
 
     folder = SHARED / "ocamcalib-vmr-catadioptric"
     gray = cv2.imread(str(folder / "images" / "VMRImage6.jpg"), cv2.IMREAD_GRAYSCALE)
@@ -119,7 +119,7 @@ def test_detector_rejects_a_grid_shifted_onto_the_board_edge():
 def test_detector_finds_a_190_degree_board_through_a_perspective_patch():
     import cv2
 
-    from omnibench.interop.detect import detect_real
+    from omnibench.detect.real_chessboard import detect_real
 
     gray = cv2.imread(str(SHARED / "ocamcalib-fisheye190" / "images" / "Fisheye190deg8.jpg"), cv2.IMREAD_GRAYSCALE)
     det = detect_real(gray, (7, 6))
@@ -219,7 +219,7 @@ def _board_image(cols=6, rows=4, square=24, margin=40, dark=30, light=220):
 
 
 def test_detector_on_a_synthetic_board():
-    from omnibench.interop.detect import detect_real, lens_circle, screen_corners
+    from omnibench.detect.real_chessboard import detect_real, lens_circle, screen_corners
 
     img, truth = _board_image()
     det = detect_real(img, (6, 4))
@@ -262,9 +262,9 @@ def _board_folder(folder, n=3, cols=6, rows=4):
 @pytest.fixture
 def plain_detector(monkeypatch):
     """The detector's first attempt only: an image without the board costs one finder call, not sixteen."""
-    from omnibench.interop import detect
+    from omnibench.detect import real_chessboard
 
-    monkeypatch.setattr(detect, "ATTEMPTS", detect.ATTEMPTS[:1])
+    monkeypatch.setattr(real_chessboard, "ATTEMPTS", real_chessboard.ATTEMPTS[:1])
 
 
 def test_ingest_skips_unreadable_images(tmp_path, capsys, plain_detector):

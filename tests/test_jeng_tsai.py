@@ -12,16 +12,18 @@ import pytest
 from scipy.optimize import minimize_scalar
 
 import test_models as generic
+from omnibench.bench.unwarp_views import side_view, top_view, unwarp
 from omnibench.conventions import transform_points
 from omnibench.errors import CalibrationFailed
 from omnibench.methods import METHODS, Calibration
-from omnibench.methods.jeng_tsai_2008 import back_project_paper, side_view, top_view, unwarp
+from omnibench.methods.jeng_tsai.back_projection import back_project_paper
 from omnibench.methods.models import MODELS
-from omnibench.observations import Observations, ViewObservation
+from omnibench.observations import Observations
 from omnibench.renderers.poses import PoseSampler
-from omnibench.renderers.render import ground_truth
 from omnibench.renderers.rigs import RIGS
 from omnibench.renderers.targets import Chessboard
+
+from board_views import board_observations, heldout_rmse_px
 
 MODEL = MODELS.get("hyperbolic-noncentral")
 FLIP = np.array([1.0, 1.0, -1.0])
@@ -38,15 +40,8 @@ def rig_params(rig) -> np.ndarray:
 
 
 def rig_views(rig, n_views, seed, sigma=0.0):
-    target = Chessboard({"inner_corners": [9, 6], "square_m": 0.04})
-    poses = PoseSampler(rig, target).sample(n_views, np.random.default_rng(seed))
-    rng = np.random.default_rng(seed + 1000)
-    views = []
-    for k, g in enumerate(ground_truth(rig, target, poses)):
-        views.append(ViewObservation(k, target.points, g["q"] + sigma * rng.standard_normal(g["q"].shape),
-                                     np.arange(len(target.points))))
-    return Observations(image_size=rig.image_size, views=views, target={"kind": "chessboard"},
-                        priors=rig.priors()), poses
+    """Exact (or noisy) board views of ``rig`` carrying its priors (the mirror shape), and the true poses."""
+    return board_observations(rig, n_views, seed, sigma, with_priors=True)
 
 
 def board_points(rig, n_views=4, seed=0):
@@ -71,6 +66,25 @@ def test_model_projects_as_the_rig(example):
     q, ok = MODEL.project(rig_params(rig), p * FLIP)
     assert ok_rig.all() and ok.all()
     np.testing.assert_allclose(q, q_rig, atol=1e-9)
+
+
+def test_newton_step_is_the_stationarity_solve():
+    """The projection's per-coordinate Newton step against the gradient and Hessian of ``_stationarity``."""
+    from omnibench.methods.models.hyperbolic_noncentral import _newton_step
+
+    rig = HYPER(HYPER.examples["misaligned"])
+    params = rig_params(rig)
+    a, b = params[5], params[6]
+    p = board_points(rig, n_views=2)  # the rig frame is the mirror frame
+    R, _, C = MODEL._camera(params)
+    rng = np.random.default_rng(3)
+    xy = MODEL.mirror_points(params, p)[2][0] + rng.normal(0.0, 0.05 * a, (len(p), 2))  # off the solution
+    g, H, _ = MODEL._stationarity(xy, a, b, C, p)
+    step = np.linalg.solve(H, g[..., None])[..., 0]
+    step *= np.minimum(1.0, 0.5 * a / np.linalg.norm(step, axis=-1))[:, None]
+    sx, sy, norm = _newton_step(xy[:, 0], xy[:, 1], a, b, C, p[:, 0], p[:, 1], p[:, 2])
+    np.testing.assert_allclose(np.stack([sx, sy], -1), step, rtol=1e-10, atol=1e-16)
+    assert not R.flags.writeable and not C.flags.writeable  # remembered per camera: nobody may change them
 
 
 @pytest.mark.parametrize("example", EXAMPLES)
@@ -153,17 +167,8 @@ def test_noisy_misaligned_rig_stays_at_the_noise_floor():
     rig = HYPER(HYPER.examples["strongly-misaligned"])
     obs, _ = rig_views(rig, 14, seed=3, sigma=0.5)
     train, held = obs.subset(obs.view_ids[:10]), obs.subset(obs.view_ids[10:])
-
-    def heldout(cal):
-        sq = []
-        for v in held.views:
-            q, ok = cal.project(transform_points(cal.solve_pose(v), v.object_points))
-            assert ok.all()
-            sq.append(np.sum((q - v.image_points) ** 2, axis=1))
-        return float(np.sqrt(np.mean(np.concatenate(sq))))
-
-    ours = heldout(METHODS.get("jeng-tsai-2008")().calibrate(train))
-    ucm = heldout(METHODS.get("gasparini-2009")(tilt=False).calibrate(train))
+    ours = heldout_rmse_px(METHODS.get("jeng-tsai-2008")().calibrate(train), held)
+    ucm = heldout_rmse_px(METHODS.get("gasparini-2009")(tilt=False).calibrate(train), held)
     assert ours < 0.71 * 1.1  # sigma = 0.5 px per axis: 0.71 px
     assert ucm > 1.2 * ours  # a central model cannot follow the misalignment
 

@@ -9,11 +9,17 @@ from omnibench.conventions import normalize, transform_points
 from omnibench.errors import ConfigError
 from omnibench.renderers.ops import NP
 from omnibench.renderers.mirror_mesh import RADIANCE, SCENE_UNITS_PER_M, disc_rings, mount_hits
-from omnibench.renderers.rigs import load_rig
+from omnibench.renderers.rigs import RIGS, load_rig
 
 from rigcases import make_rig
 
-MESH_RIGS = ["hypercatadioptric", "paracatadioptric"]
+# every mirror rig with a mesh mode gives a "misaligned-mesh" example
+MESH_RIGS = [kind for kind, cls in RIGS.items() if "misaligned-mesh" in cls.examples]
+
+
+def perspective(rig) -> bool:
+    """A pinhole camera (focal lengths in px); else the paracatadioptric rig's orthographic one."""
+    return hasattr(rig, "fx")
 
 
 def analytic_twin(rig):
@@ -63,7 +69,7 @@ def test_stock_sensor_rays_are_the_rig_camera_rays(kind):
     ray, _ = sensor.sample_ray(0.0, 0.5, mi.Point2f((u + 0.5) / w, (v + 0.5) / h), mi.Point2f(0.5, 0.5))
     o = np.array(ray.o, dtype=float).T / SCENE_UNITS_PER_M
     d = normalize(np.array(ray.d, dtype=float).T)
-    if kind == "hypercatadioptric":
+    if perspective(rig):
         expected = normalize(np.stack([(u - rig.cx) / rig.fx, (v - rig.cy) / rig.fy, np.ones_like(u)], -1) @ rig.R.T)
         start = rig.C
     else:
@@ -75,9 +81,9 @@ def test_stock_sensor_rays_are_the_rig_camera_rays(kind):
     M = rig.parts.mirror_mesh()[0]
     origin = rig.parts.origin  # the camera frame's origin
     ahead = (o - origin) @ rig.R[:, 2]
-    assert ahead.min() > 0 if kind == "hypercatadioptric" else True
+    assert ahead.min() > 0 if perspective(rig) else True
     assert ahead.max() < ((M - origin) @ rig.R[:, 2]).min()
-    if kind == "paracatadioptric":
+    if not perspective(rig):
         np.testing.assert_allclose(ahead, -rig.spec["mesh"]["standoff"] + 1e-4, atol=1e-8)
 
 
@@ -91,10 +97,11 @@ def test_rim_mount_and_body_hide_nothing_the_ground_truth_calls_valid(kind):
 
 
 @pytest.mark.parametrize("kind", MESH_RIGS)
-def test_the_camera_sees_its_own_body_at_the_image_centre(kind):
+def test_the_camera_sees_its_own_body_at_its_blind_pixel(kind):
     rig = make_rig(kind, "misaligned-mesh")
     twin = analytic_twin(rig)
-    centre = np.array([[rig.cx, rig.cy]])
+    centre = rig.blind_pixel[None]  # near the image centre: the misalignment moves it
+    assert np.linalg.norm(centre - [rig.cx, rig.cy]) < 40.0
     assert twin.trace(centre)[2].all() and not rig.trace(centre)[2].any()
     below = np.array([[0.0, 0.0, -2.0]])  # straight below the mirror: behind the camera's body
     assert twin.project(below)[1].all() and not rig.project(below)[1].any()
@@ -141,7 +148,8 @@ def renders():
 @pytest.mark.parametrize("kind", MESH_RIGS)
 def test_mesh_and_analytic_renders_give_the_same_corners(renders, kind):
     """Detected corners agree within 0.05 px RMS (measured: about 0.003 px, 135 000 triangles)."""
-    from omnibench.observe import detect_chessboard, match_to_truth
+    from omnibench.detect.chessboard import detect_chessboard
+    from omnibench.observe import match_to_truth
 
     rig, images, truth = renders[kind]
     diffs = []
@@ -165,7 +173,7 @@ def test_mesh_and_analytic_renders_give_the_same_corners(renders, kind):
 def test_mesh_render_shows_the_rig_itself(renders, kind):
     rig, images, _ = renders[kind]
     mesh, analytic = images["mesh"][0], images["analytic"][0]
-    u, v = int(round(rig.cx)), int(round(rig.cy))
+    u, v = (int(round(x)) for x in rig.blind_pixel)
     own = {round(255 * RADIANCE[k]) for k in ("lens", "body")}
     assert analytic[v, u] == 0 and mesh[v, u] in own  # its own lens or body, reflected
     # beyond the rim band the mount's dark grey, where the analytic render is black
@@ -184,7 +192,7 @@ def _rim_pixels(rig, radius=1.04, n=32):
     m = rig.parts.mount_profile()
     r = radius * rig.rim
     M = np.stack([r * np.cos(phi), r * np.sin(phi), np.full(n, m["z_rim"] + (r - rig.rim) * m["slope"])], -1)
-    if rig.kind == "hypercatadioptric":
+    if perspective(rig):
         p = (M - rig.C) @ rig.R
         q = np.stack([rig.fx * p[:, 0] / p[:, 2] + rig.cx, rig.fy * p[:, 1] / p[:, 2] + rig.cy], -1)
     else:

@@ -1,9 +1,11 @@
 """Generic camera-model tests, parametrised over the MODELS registry.
 
-Every registered model needs entries in CASES: a few parameter sets, each
-with the angle off axis out to which every direction must be valid and round
-trip, and (where the domain ends before 180 degrees) an angle beyond which
-directions must be flagged invalid.
+Every registered model declares, in its own file (see the checklist in
+``methods/models/base.py``), ``examples``: a few parameter sets, each with the
+angle off axis out to which every direction must be valid and round trip,
+and (where the domain ends before 180 degrees) an angle beyond which
+directions must be flagged invalid; ``calibration_example`` (for the method
+tests) and ``family`` (for the report's parameter errors).
 """
 
 from __future__ import annotations
@@ -12,109 +14,50 @@ import cv2
 import numpy as np
 import pytest
 
-from omnibench.methods.models import MODELS
+from omnibench.methods.models import MODELS, CalibrationExample, DomainExample
 from omnibench.methods.models.base import CameraModel
 
 W, H = 1024, 768
-
-
-def splined_params(f: float = 250.0, amplitude: float = 0.03, seed: int = 0) -> list[float]:
-    """A splined model with a random smooth-ish correction that leaves the axis on (cx, cy)."""
-    cls = MODELS.get("splined")
-    C = amplitude * np.random.default_rng(seed).standard_normal((cls.NY, cls.NX, 2))
-    params = np.concatenate([[f, f + 1.0, 512.0, 384.0], C.ravel()])
-    q0, _ = cls.project(params, np.array([0.0, 0.0, 1.0]))
-    C -= (q0 - params[2:4]) / params[:2]  # the B-spline weights sum to 1: a constant shift
-    return [f, f + 1.0, 512.0, 384.0] + C.ravel().tolist()
-
-
-# name -> [(case id, params, valid out to (deg), invalid from (deg) or None)]
-CASES = {
-    "scaramuzza": [
-        ("narrow", [500.0, 500.0, 512.0, 384.0, 0.1, 0.0, 0.0, 0.0, 0.0], 55.0, 58.0),
-        ("fisheye", [300.0, 301.0, 515.0, 380.0, -0.6, 0.02, -0.01, 0.001, -0.0002], 120.0, None),
-        ("wide-fold", [300.0, 300.0, 512.0, 384.0, -0.5, 0.0, 0.03, 0.0, 0.0], 108.0, 112.0),
-    ],
-    "ucm-tilt-brown": [  # tilt 0: a tilt moves the axis off (cx, cy)
-        ("ucm", [280.0, 281.0, 515.0, 380.0, 0.94, 0, 0, 0, 0, 0, 0, 0], 150.0, 161.0),
-        ("dist", [280.0, 281.0, 515.0, 380.0, 0.9, 0, 0, -0.05, 0.01, 1e-4, 2e-4, -1e-4], 145.0, 156.0),
-        ("xi1.8", [400.0, 400.0, 512.0, 384.0, 1.8, 0, 0, 0, 0, 0, 0, 0], 120.0, 126.0),
-    ],
-    "hyperbolic-noncentral": [  # aligned, so central; 2 mm mirror so points 1 cm away are outside it
-        ("aligned-small", [780.0, 781.0, 511.5, 383.5, 0.0, 0.002, 0.002, 0.003, 0, 0, 0, 0, 0, 0], 100.0, 106.0),
-    ],
-    "mei": [
-        # xi 0.9, mild distortion: domain ends where z_s = -xi (154.2 deg)
-        ("xi0.9-dist", [280.0, 281.0, 515.0, 380.0, 0.9, -0.05, 0.01, 2e-4, -1e-4, 0.3], 145.0, 156.0),
-        # pure unified model
-        ("ucm-xi0.94", [280.0, 280.0, 511.5, 383.5, 0.94, 0.0, 0.0, 0.0, 0.0, 0.0], 150.0, 161.0),
-        # xi = 1: the whole sphere but the antipode of the axis
-        ("xi1.0", [250.0, 252.0, 512.0, 384.0, 1.0, 0.02, 0.001, 0.0, 0.0, 0.0], 170.0, None),
-        # xi > 1: domain z_s > -1/xi (123.6 deg)
-        ("xi1.8", [400.0, 400.0, 512.0, 384.0, 1.8, 0.0, 0.0, 0.0, 0.0, 0.0], 120.0, 126.0),
-        # strong barrel distortion: fold of the radial term at r2 = 1/(3*0.3) (theta ~ 92 deg)
-        ("fold", [280.0, 280.0, 512.0, 384.0, 1.0, -0.3, 0.0, 0.0, 0.0, 0.0], 85.0, 100.0),
-    ],
-    "kannala-brandt": [
-        # small k, but theta_d turns back at 117.5 deg
-        ("small-k", [300.0, 301.0, 515.0, 380.0, 0.02, -0.01, 0.002, -0.0005], 112.0, 120.0),
-        ("tiny-k", [300.0, 301.0, 515.0, 380.0, 0.02, -0.003, 0.001, -0.0001], 165.0, 168.0),
-        ("equidistant", [320.0, 320.0, 511.5, 383.5, 0.0, 0.0, 0.0, 0.0], 179.0, None),
-        # theta_d' = 1 - 0.05 theta^4 vanishes at theta = 20^(1/4) rad (121.5 deg)
-        ("fold", [300.0, 300.0, 512.0, 384.0, 0.0, -0.01, 0.0, 0.0], 118.0, 124.0),
-    ],
-    "ucm": [
-        # domain ends where z_s = -xi (160.1 deg)
-        ("xi0.94", [280.0, 281.0, 515.0, 380.0, 0.94], 150.0, 161.0),
-        # xi > 1: z_s > -1/xi (128.7 deg)
-        ("xi1.6", [400.0, 400.0, 512.0, 384.0, 1.6], 125.0, 130.0),
-        ("pinhole", [500.0, 500.0, 512.0, 384.0, 0.0], 85.0, 91.0),
-    ],
-    "eucm": [
-        # w = (1 - alpha) / alpha: z > -w d ends at 133.2 deg
-        ("a0.6-b1.1", [250.0, 251.0, 512.0, 384.0, 0.6, 1.1], 128.0, 134.0),
-        # w = alpha / (1 - alpha): the denominator vanishes at 130.3 deg
-        ("a0.4-b0.9", [300.0, 301.0, 515.0, 380.0, 0.4, 0.9], 125.0, 131.0),
-        # alpha = 0.5, beta = 1: stereographic, the whole sphere but the backward axis
-        ("stereographic", [250.0, 250.0, 511.5, 383.5, 0.5, 1.0], 175.0, None),
-    ],
-    "double-sphere": [
-        # Usenko's typical values; the fold is at 123.2 deg (Usenko's w2 bound: 122.1)
-        ("xi-0.2-a0.6", [350.0, 351.0, 512.0, 384.0, -0.2, 0.6], 123.0, 123.5),
-        # fold at 142.2 deg (w2 bound: 135.8)
-        ("xi0.5-a0.7", [250.0, 251.0, 515.0, 380.0, 0.5, 0.7], 141.5, 142.5),
-        # the equisolid lens r = 2 f sin(theta / 2): the whole sphere but the backward axis
-        ("equisolid", [460.0, 460.0, 511.5, 383.5, 1.0, 1.0], 179.0, None),
-        # w1 = 1, w2 = 1: the whole sphere but the backward axis
-        ("xi0.3-a0.5", [300.0, 300.0, 512.0, 384.0, 0.3, 0.5], 175.0, None),
-    ],
-    "fov": [
-        ("w1.2", [300.0, 301.0, 515.0, 380.0, 1.2], 175.0, None),
-        ("w2.6", [200.0, 200.0, 512.0, 384.0, 2.6], 175.0, None),
-    ],
-    "pinhole-radtan": [
-        ("mild", [500.0, 502.0, 515.0, 380.0, -0.1, 0.01, 1e-4, -2e-4, 0.001], 60.0, 90.5),
-        # 1 + 3 k1 r2 = 0 at r2 = 1/0.9: the fold is at 46.5 deg
-        ("fold", [500.0, 500.0, 512.0, 384.0, -0.3, 0.0, 0.0, 0.0, 0.0], 44.0, 48.0),
-    ],
-    "pinhole-rational": [
-        ("mild", [500.0, 500.0, 512.0, 384.0, 0.1, 0.01, 1e-4, 2e-4, 0.001, 0.3, 0.02, 0.002], 60.0, 90.5),
-        ("barrel", [400.0, 400.0, 512.0, 384.0, -0.2, 0.05, 0.0, 0.0, 0.0, 0.1, 0.0, 0.0], 70.0, 90.5),
-    ],
-    "splined": [
-        # the knot grid covers |u_x|, |u_y| <= 2 tan(60 deg): every direction to
-        # 120 deg, none past the grid's corner at 135.5 deg
-        ("random", splined_params(), 119.0, 136.0),
-        ("stereographic", splined_params(amplitude=0.0), 119.0, 136.0),
-    ],
+DECLARED = {
+    "examples": "examples = {id: DomainExample(params, valid_to_deg, invalid_from_deg)}",
+    "calibration_example": "calibration_example = CalibrationExample(params, board_angle_deg)",
+    "family": "family = <a rig's equivalent() block its fx fy xi alpha mean the same as, or None>",
 }
 
+
+def declared(cls, attribute: str) -> bool:
+    return any(attribute in vars(k) for k in cls.__mro__ if k is not CameraModel)
+
+
+def examples(name: str) -> list[tuple[str, DomainExample]]:
+    """The model's declared examples (none for a model that declares none: the declaration test fails it)."""
+    cls = MODELS.get(name)
+    return list(cls.examples.items()) if declared(cls, "examples") else []
+
+
 def case_params(name: str, cid: str) -> np.ndarray:
-    return next(np.array(p) for c, p, _, _ in CASES[name] if c == cid)
+    return np.array(MODELS.get(name).examples[cid].params)
 
 
-ALL = [pytest.param(name, np.array(p), vmax, imin, id=f"{name}-{cid}")
-       for name in MODELS.names() for cid, p, vmax, imin in CASES.get(name, [])]
+ALL = [pytest.param(name, np.array(e.params), e.valid_to_deg, e.invalid_from_deg, id=f"{name}-{cid}")
+       for name in MODELS.names() for cid, e in examples(name)]
+WITH_CASES = [n for n in MODELS.names() if examples(n)]  # test_every_model_declares_its_examples flags the others
+
+
+@pytest.mark.parametrize("name", MODELS.names())
+def test_every_model_declares_its_examples(name):
+    cls = MODELS.get(name)
+    missing = [a for a in DECLARED if not declared(cls, a)]
+    assert not missing, (f"model {name!r} ({cls.__module__}) declares no {', '.join(missing)}; add to the class: "
+                         + "; ".join(DECLARED[a] for a in missing))
+    assert cls.name == name
+    assert cls.param_names[:4] == ("fx", "fy", "cx", "cy")
+    assert cls.examples and all(isinstance(e, DomainExample) for e in cls.examples.values())
+    for cid, e in cls.examples.items():
+        assert len(e.params) == len(cls.param_names), f"{name} example {cid}: {len(e.params)} parameters"
+    example = cls.calibration_example
+    assert isinstance(example, CalibrationExample) and len(example.params) == len(cls.param_names)
+    assert cls.family is None or cls.family in MODELS, f"{name}: family {cls.family!r} is no registered model"
 
 
 def directions(theta_deg_max: float, n_theta: int = 60, n_phi: int = 36, theta_deg_min: float = 0.0):
@@ -122,15 +65,6 @@ def directions(theta_deg_max: float, n_theta: int = 60, n_phi: int = 36, theta_d
     phi = np.linspace(0.0, 2 * np.pi, n_phi, endpoint=False)
     T, P = np.meshgrid(theta, phi, indexing="ij")
     return np.stack([np.sin(T) * np.cos(P), np.sin(T) * np.sin(P), np.cos(T)], axis=-1)
-
-
-def test_every_model_has_cases():
-    assert set(MODELS.names()) <= set(CASES), "add parameter sets for the new model to CASES"
-    for name, cls in MODELS.items():
-        assert cls.name == name
-        assert cls.param_names[:4] == ("fx", "fy", "cx", "cy")
-        for _, p, _, _ in CASES[name]:
-            assert len(p) == len(cls.param_names)
 
 
 @pytest.mark.parametrize("name, params, valid_deg, invalid_deg", ALL)
@@ -244,9 +178,9 @@ def _random_points(n, max_deg, seed=0):
     return d * np.stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)], axis=-1)
 
 
-@pytest.mark.parametrize("case", CASES["mei"][:3], ids=lambda c: c[0])
+@pytest.mark.parametrize("case", examples("mei")[:3], ids=lambda c: c[0])
 def test_mei_matches_cv2_omnidir(case):
-    _, params, valid_deg, _ = case
+    params, valid_deg = case[1].params, case[1].valid_to_deg
     fx, fy, cx, cy, xi, k1, k2, p1, p2, s = params
     p = _random_points(200, valid_deg)
     K = np.array([[fx, s, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
@@ -257,9 +191,9 @@ def test_mei_matches_cv2_omnidir(case):
     np.testing.assert_allclose(q, q_cv.reshape(-1, 2), atol=1e-9)
 
 
-@pytest.mark.parametrize("case", CASES["kannala-brandt"][:3], ids=lambda c: c[0])
+@pytest.mark.parametrize("case", examples("kannala-brandt")[:3], ids=lambda c: c[0])
 def test_kannala_brandt_matches_cv2_fisheye_in_front(case):
-    _, params, _, _ = case
+    params = case[1].params
     fx, fy, cx, cy, *k = params
     p = _random_points(200, 89.0, seed=1)  # cv2.fisheye goes through x / z: z > 0 only
     K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
@@ -312,15 +246,13 @@ def test_jacobians_match_finite_differences(name, params, valid_deg, invalid_deg
     np.testing.assert_allclose(d_q_d_params / scale, num_params / scale, atol=1e-6)
 
 
-WITH_CASES = [n for n in MODELS.names() if n in CASES]  # test_every_model_has_cases flags the others
-
-
 @pytest.mark.parametrize("name", WITH_CASES)
 def test_default_numeric_jacobian_agrees(name):
     # the interface's numeric default, used by models without analytic Jacobians
     cls = MODELS.get(name)
-    params = np.array(CASES[name][0][1])
-    p = _random_points(20, CASES[name][0][2], seed=4)
+    typical = next(iter(cls.examples.values()))
+    params = np.array(typical.params)
+    p = _random_points(20, typical.valid_to_deg, seed=4)
     _, jp, jk, _ = cls.project_jac(params, p)
     _, np_, nk, _ = CameraModel.project_jac.__func__(cls, params, p)
     np.testing.assert_allclose(jp, np_, rtol=1e-5, atol=1e-6 * np.abs(jp).max())
@@ -394,9 +326,9 @@ def test_fov_worked_example():
 
 @pytest.mark.parametrize("name, n_k", [("pinhole-radtan", 5), ("pinhole-rational", 8)])
 def test_pinhole_models_match_cv2_project_points(name, n_k):
-    for _, params, valid_deg, _ in CASES[name]:
-        params = np.array(params)
-        p = _random_points(200, valid_deg, seed=6)
+    for _, example in examples(name):
+        params = np.array(example.params)
+        p = _random_points(200, example.valid_to_deg, seed=6)
         K = np.array([[params[0], 0.0, params[2]], [0.0, params[1], params[3]], [0.0, 0.0, 1.0]])
         q_cv, _ = cv2.projectPoints(p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, params[4:4 + n_k])
         q, ok = MODELS.get(name).project(params, p)
@@ -404,10 +336,10 @@ def test_pinhole_models_match_cv2_project_points(name, n_k):
         np.testing.assert_allclose(q, q_cv.reshape(-1, 2), rtol=1e-10, atol=1e-8)
 
 
-@pytest.mark.parametrize("name", MODELS.names())
+@pytest.mark.parametrize("name", WITH_CASES)
 def test_params_dict_round_trip(name):
     cls = MODELS.get(name)
-    p = np.array(CASES[name][0][1])
+    p = np.array(next(iter(cls.examples.values())).params)
     d = cls.params_to_dict(p)
     assert list(d) == list(cls.param_names)
     np.testing.assert_array_equal(cls.params_from_dict(d), p)

@@ -16,7 +16,7 @@ from omnibench.methods import METHODS
 from omnibench.methods import mrcal_peer
 from omnibench.methods.models import MODELS
 
-from test_ba import dataset, heldout_rmse, smooth_splined
+from test_ba import dataset, heldout_rmse
 
 MISSING = mrcal_peer.mrcal_missing()
 needs_mrcal = pytest.mark.skipif(MISSING is not None, reason=f"mrcal unavailable: {MISSING}")
@@ -66,7 +66,7 @@ def test_mrcal_calibrates_its_own_model(method, model):
 def test_missing_mrcal_is_a_reason(monkeypatch):
     # the venv's interpreter has no mrcal
     monkeypatch.setenv("OMNIBENCH_MRCAL_PYTHON", sys.executable)
-    assert "cannot import mrcal" in METHODS.get("mrcal-splined").unavailable()
+    assert "cannot import mrcal" in METHODS.get("mrcal-splined")().skip({"planar_target": True})
     _, _, train, _ = dataset("splined", 0.0)
     with pytest.raises(CalibrationFailed, match="mrcal-splined: mrcal unavailable: .*cannot import mrcal"):
         METHODS.get("mrcal-splined")().calibrate(train)
@@ -85,4 +85,4 @@ def test_splined_knots_match_the_lensmodel_string():
     kx, ky = cls.knots()
     # mrcal.knots_for_splined_models gives +-4.45384493 at the ends for this model
     np.testing.assert_allclose([kx[0], kx[-1], ky[0]], [-4.45384493, 4.45384493, -4.45384493], atol=1e-8)
-    assert smooth_splined().size == len(cls.param_names)
+    assert len(cls.calibration_example.params) == len(cls.param_names)

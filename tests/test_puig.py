@@ -20,7 +20,7 @@ from omnibench.methods.gasparini_2009 import calibration_matrix, image_normalise
 from omnibench.methods.lifted import lift_matrix, lift_points
 from omnibench.methods.puig_2011 import (cata_projection_matrix, decompose, iac_from_isotropic_directions,
                                          pose_from_G, quadric_ratio)
-from omnibench.methods.refine import skew
+from omnibench.so3 import skew
 from omnibench.observations import Observations, ViewObservation
 from omnibench.observe import observe, target_priors
 from omnibench.renderers.render import render_dataset

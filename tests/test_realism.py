@@ -78,7 +78,7 @@ def test_defocus_is_a_gaussian_psf_that_keeps_corners_in_place():
     assert blurred[30, 30] == 65535  # the impulse itself, clipped: blur happens before the sensor saturates
     # a saddle (two squares meeting) stays where it was: a corner on a pixel centre keeps the
     # image point-symmetric about it (a shifted kernel would break that), and the detector finds it there
-    from omnibench.observe import refine_saddle
+    from omnibench.detect.saddle import refine_saddle
 
     u0, v0 = 40, 38
     ys, xs = np.mgrid[:80, :80]

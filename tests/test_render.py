@@ -100,7 +100,12 @@ def test_dataset_json_format(datasets):
 
 # -- the rig zoo: every kind renders where its ground truth says ----------------------
 ZOO_CASES = [("paracatadioptric", "misaligned"), ("lens-prescription", "muller-fisheye"), ("ellipsoidal", "misaligned"),
-             ("fisheye", "double-sphere-195"), ("fisheye", "kannala-brandt-195"), ("dual-fisheye", "offset")]
+             ("fisheye", "double-sphere-195"), ("fisheye", "kannala-brandt-195"), ("dual-fisheye", "offset"),
+             ("spherical", "misaligned"), ("conical", "misaligned")]
+# views the chessboard detector may miss: near a sphere's rim its image is squeezed radially (a few pixels
+# per square), and OpenCV's detector gives up on the second view of this seed (measured); what it finds still
+# lies on q_true
+MAY_DROP = {("spherical", "misaligned"): 1}
 
 
 @pytest.fixture(scope="module")
@@ -114,10 +119,10 @@ def zoo_datasets(tmp_path_factory):
 def test_zoo_detected_corners_match_q_true(zoo_datasets, case):
     ds = zoo_datasets[case]
     obs = observe(ds, "images")
-    assert obs.dropped == [] and len(obs.views) == 3
+    assert len(obs.dropped) <= MAY_DROP.get(case, 0) and len(obs.views) == 3 - len(obs.dropped)
     err = np.concatenate([np.linalg.norm(v.image_points - ds.views[v.view].q_true[v.point_ids], axis=-1)
                           for v in obs.views])
-    assert len(err) == 3 * 54
+    assert len(err) == len(obs.views) * 54
     rms = float(np.sqrt(np.mean(err**2)))
     assert rms < 0.1, f"detected corners {rms:.3f} px RMS from q_true"
 
@@ -134,6 +139,10 @@ def test_zoo_dataset_records_equivalents(zoo_datasets):
     assert lens["central"] is False and lens["rig"]["prescription"] == "muller-fisheye-10mm"
     ds = zoo_datasets[("fisheye", "double-sphere-195")].meta
     assert ds["equivalent"]["double-sphere"]["alpha"] == 0.59 and ds["rig"]["fy"] == 191.5
+    for kind in ("spherical", "conical"):  # never central: the caustic instead of an equivalent model
+        meta = zoo_datasets[(kind, "misaligned")].meta
+        assert meta["central"] is False and "equivalent" not in meta and meta["caustic"]["miss_max_m"] > 1e-3
+    assert zoo_datasets[("conical", "misaligned")].meta["image_size"] == [1600, 1200]
 
 
 @pytest.mark.parametrize("kind,example", RIG_EXAMPLES)

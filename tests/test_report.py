@@ -17,35 +17,14 @@ from omnibench.reports import figures as F
 from omnibench.reports.report import write_report
 from omnibench.reports.tables import METHOD_COLUMNS, method_summary
 
-SUITE = """\
-[suite]
-name = "views"
-seed = 2
-views = 6
-heldout_fraction = 0.34
-methods = ["opencv-omnidir-ucm", "opencv-omnidir"]
+from suite_text import suite_toml
 
-[suite.crossval]
-enabled = true
-subsets = 3
-min_views = 4
-
-[[suite.observations]]
-mode = "points"
-sigma_px = 0.3
-
-[[rigs]]
-name = "hyper"
-[rigs.rig]
-kind = "hypercatadioptric"
-
-[[sweeps]]
-name = "offset"
-field = "misalignment.translation"
-values = [[0.0, 0.0, 0.0], [0.003, 0.0, 0.0]]
-[sweeps.rig]
-kind = "hypercatadioptric"
-"""
+SUITE_FIELDS = dict(name="views", seed=2, views=6, heldout_fraction=0.34,
+                    methods=["opencv-omnidir-ucm", "opencv-omnidir"], observations=[0.3])
+CROSSVAL = {"enabled": True, "subsets": 3, "min_views": 4}
+SWEEP = {"name": "offset", "field": "misalignment.translation", "values": [[0.0, 0.0, 0.0], [0.003, 0.0, 0.0]],
+         "rig": {"kind": "hypercatadioptric"}}
+SUITE = suite_toml(**SUITE_FIELDS, crossval=CROSSVAL, sweeps=[SWEEP])
 
 
 @pytest.fixture(scope="module")
@@ -77,8 +56,8 @@ def test_rows_cover_crossval_and_sweeps(report):
 
 
 def test_ray_angle_is_zero_for_the_exact_model(tmp_path):
-    text = SUITE.replace("sigma_px = 0.3", "sigma_px = 0.0").replace("enabled = true", "enabled = false")
-    (tmp_path / "s.toml").write_text(text.split("[[sweeps]]")[0])
+    text = suite_toml(**{**SUITE_FIELDS, "observations": [0.0]}, crossval={**CROSSVAL, "enabled": False})
+    (tmp_path / "s.toml").write_text(text)
     df = run_suite(load_suite(tmp_path / "s.toml"), tmp_path / "out", quiet=True)
     r = df[df.method == "opencv-omnidir-ucm"].iloc[0]
     assert r.ray_angle_error_deg < 1e-5 and r.ray_angle_max_deg < 1e-4
@@ -121,13 +100,15 @@ def test_html_report_loads_in_headless_chromium(report, html_selfcheck):
 
 def test_projection_diff_between_halves(tmp_path):
     """Two calibrations from disjoint halves agree to ~noise on exact data, and the diff is reported."""
-    text = SUITE.split("[[sweeps]]")[0].replace("enabled = true", "enabled = false").replace(
-        "views = 6", "views = 12").replace('name = "views"', 'name = "views"\nprojection_diff = true')
-    (tmp_path / "s.toml").write_text(text.replace("sigma_px = 0.3", "sigma_px = 0.0"))
+    def text(sigma_px):
+        return suite_toml(**{**SUITE_FIELDS, "views": 12, "observations": [sigma_px]}, projection_diff=True,
+                          crossval={**CROSSVAL, "enabled": False})
+
+    (tmp_path / "s.toml").write_text(text(0.0))
     df = run_suite(load_suite(tmp_path / "s.toml"), tmp_path / "out", quiet=True)
     r = df[df.method == "opencv-omnidir-ucm"].iloc[0]
     assert r.projection_diff_px < 1e-6 and r.projection_diff_max_px < 1e-5
-    (tmp_path / "s.toml").write_text(text.replace("sigma_px = 0.3", "sigma_px = 1.0"))
+    (tmp_path / "s.toml").write_text(text(1.0))
     df = run_suite(load_suite(tmp_path / "s.toml"), tmp_path / "out2", quiet=True)
     r = df[df.method == "opencv-omnidir-ucm"].iloc[0]
     assert 0.01 < r.projection_diff_px < 100  # includes extrapolation far from the 4-view halves

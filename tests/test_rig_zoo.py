@@ -427,3 +427,112 @@ def test_caustic_extent():
     # the dual fisheye's two centres: on its axis, 20 mm apart
     c = caustic_extent(make_rig("dual-fisheye", "back-to-back"))
     assert c["axial_m"] == pytest.approx([-0.02, 0.0], abs=1e-12) and c["radial_max_m"] < 1e-12
+
+
+# -- spherical and conical mirrors: checked against geometry written out here ----------------
+def _camera_rays(rig, q):
+    """The pinhole rays of pixels ``q (N, 2)`` in the rig frame, from the spec alone: origins, unit directions."""
+    from omnibench.conventions import rotvec_to_matrix
+
+    s = rig.spec
+    cam, mis = s["camera"], s["misalignment"]
+    R = rotvec_to_matrix(mis["rotation"])
+    C = np.array(mis["translation"]) + [0.0, 0.0, -s["distance"]]
+    m = np.stack([(q[:, 0] - cam["cx"]) / cam["fx"], (q[:, 1] - cam["cy"]) / cam["fy"], np.ones(len(q))], -1)
+    return np.broadcast_to(C, m.shape), normalize(m @ R.T)
+
+
+def _reflect(d, n):
+    return d - 2 * np.einsum("ij,ij->i", d, n)[:, None] * n
+
+
+@pytest.mark.parametrize("example", list(RIGS.get("spherical").examples))
+def test_spherical_mirror_reflects_by_the_law_of_reflection(example):
+    """Each pixel's ray meets the sphere where the closed-form line-sphere intersection says,
+    leaves it mirrored about the radius, and the point it reaches projects back to the pixel."""
+    rig = make_rig("spherical", example)
+    R = rig.spec["sphere_radius"]
+    q = rig.valid_region(step=16)
+    o, d, valid = rig.trace(q)
+    assert valid.all() and len(q) > 500
+    C, v = _camera_rays(rig, q)
+    b = np.einsum("ij,ij->i", C, v)
+    t = -b - np.sqrt(b * b - (np.einsum("ij,ij->i", C, C) - R * R))  # the near intersection
+    M = C + t[:, None] * v
+    np.testing.assert_allclose(o, M, atol=1e-13)
+    np.testing.assert_allclose(d, _reflect(v, M / R), atol=1e-12)
+    q2, ok = rig.project(M + 0.8 * d)
+    assert ok.all() and np.linalg.norm(q2 - q, axis=-1).max() < 1e-9
+    # never central: the rays miss one another's best common point by millimetres
+    from omnibench.renderers.truth import caustic_extent
+
+    assert not rig.central and rig.equivalent() is None
+    assert caustic_extent(rig, step=16)["miss_max_m"] > 1e-3
+    if example == "aligned":  # by hand: the image centre sees straight down, back past the camera
+        _, d0, ok0 = rig.trace(np.array([[rig.cx, rig.cy]]))
+        assert ok0.all() and np.allclose(d0, [[0.0, 0.0, -1.0]], atol=1e-15)
+
+
+def test_spherical_rejects_a_rim_beyond_the_silhouette():
+    with pytest.raises(ConfigError, match="silhouette"):
+        load_rig({"kind": "spherical", "rim_radius": 0.0295})
+
+
+@pytest.mark.parametrize("example", list(RIGS.get("conical").examples))
+def test_conical_mirror_reflects_on_its_flank(example):
+    """Independent root finding (Brent's method on rho - z tan(alpha) along each camera ray) finds
+    the rig's mirror point; the flank's normal, written from the cone's geometry, reflects the
+    ray as the rig does; and the reached point projects back to the pixel."""
+    from scipy.optimize import brentq
+
+    rig = make_rig("conical", example)
+    alpha = math.radians(rig.spec["half_angle_deg"])
+    q = rig.valid_region(step=24)
+    o, d, valid = rig.trace(q)
+    assert valid.all() and len(q) > 400
+    C, v = _camera_rays(rig, q)
+
+    def flank(t, i):
+        p = C[i] + t * v[i]
+        return math.hypot(p[0], p[1]) - p[2] * math.tan(alpha)
+
+    t = np.array([brentq(flank, 0.0, 1.0, args=(i,), xtol=1e-15) for i in range(len(q))])
+    M = C + t[:, None] * v
+    np.testing.assert_allclose(o, M, atol=1e-12)
+    phi = np.arctan2(M[:, 1], M[:, 0])
+    n = np.stack([math.cos(alpha) * np.cos(phi), math.cos(alpha) * np.sin(phi), np.full(len(q), -math.sin(alpha))], -1)
+    np.testing.assert_allclose(d, _reflect(v, n), atol=1e-9)
+    q2, ok = rig.project(M + 0.6 * d)
+    assert ok.all() and np.linalg.norm(q2 - q, axis=-1).max() < 1e-6
+    assert not rig.central and rig.equivalent() is None
+    o_apex, _, ok_apex = rig.trace(rig.blind_pixel[None])  # the apex's pixel, where no normal exists
+    assert np.abs(o_apex).max() < 1e-9  # a double root there: its rounding error is the square root's
+    if example == "aligned":  # hit exactly: no reflection there
+        assert not ok_apex.any()
+
+
+def test_aligned_cone_rays_pass_through_the_cameras_images_in_its_flanks():
+    """Aligned, the rays off the generator at azimuth phi all come from the camera centre mirrored in
+    that flank's plane, on the circle of radius d sin(2 alpha) at height -d cos(2 alpha); they leave at
+    2 alpha - theta from the axis (theta: the camera ray's angle from it)."""
+    rig = load_rig({"kind": "conical", "half_angle_deg": 62.0, "distance": 0.025})
+    alpha, dist = math.radians(62.0), 0.025
+    q = rig.valid_region(step=16)
+    o, d, _ = rig.trace(q)
+    phi = np.arctan2(o[:, 1], o[:, 0])
+    image = np.stack([-dist * math.sin(2 * alpha) * np.cos(phi), -dist * math.sin(2 * alpha) * np.sin(phi),
+                      np.full(len(q), -dist * math.cos(2 * alpha))], -1)
+    assert np.linalg.norm(np.cross(image - o, d), axis=-1).max() < 1e-11  # metres (near the apex: its rounding)
+    theta = np.arctan2(np.hypot(o[:, 0], o[:, 1]), o[:, 2] + dist)
+    np.testing.assert_allclose(np.arccos(np.clip(d[:, 2], -1, 1)), 2 * alpha - theta, atol=1e-12)
+
+
+def test_zoo_suite_runs_every_rig_file():
+    """bench/suites/zoo.toml lists every file of bench/rigs/ (a new rig file joins the zoo)."""
+    import tomllib
+    from pathlib import Path
+
+    bench = Path(__file__).parents[1] / "bench"
+    zoo = tomllib.loads((bench / "suites/zoo.toml").read_text())
+    listed = {(bench / "suites" / r["file"]).resolve() for r in zoo["rigs"] if "file" in r}
+    assert listed == {p.resolve() for p in (bench / "rigs").glob("*.toml")}

@@ -8,11 +8,14 @@ import pytest
 from omnibench.conventions import normalize
 from omnibench.errors import ConfigError
 from omnibench.renderers.rigs import RIGS, load_rig
+from omnibench.renderers.rigs.base import FRAMES
+from omnibench.renderers.rigs.mirror import MirrorRig
 
 from rigcases import RIG_EXAMPLES, make_rig
 
-# rig kinds whose rig frame is the camera frame (z forward); the others use a mirror frame
-CAMERA_FRAME_KINDS = {"fisheye", "lens-prescription"}
+# single-mirror rigs: the base's Fermat project (not a rig of several mirrors with its own solve)
+ONE_MIRROR_EXAMPLES = [(kind, name) for kind, name in RIG_EXAMPLES
+                       if issubclass(RIGS.get(kind), MirrorRig) and RIGS.get(kind).project is MirrorRig.project]
 
 
 def test_every_rig_kind_has_examples():
@@ -20,6 +23,8 @@ def test_every_rig_kind_has_examples():
     for kind, cls in RIGS.items():
         assert cls.examples, f"rig kind {kind} has no examples to test"
         assert cls.description
+        assert cls.frame in FRAMES, f"rig kind {kind} declares no known frame"
+    assert {"spherical", "conical"} <= {k for k, _ in ONE_MIRROR_EXAMPLES}
 
 
 @pytest.mark.parametrize("kind,example", RIG_EXAMPLES)
@@ -43,10 +48,30 @@ def test_outside_the_field_of_view_is_invalid(kind, example):
     corners = np.array([[0.0, 0.0], [rig.width - 1.0, rig.height - 1.0]])
     _, _, valid = rig.trace(corners)
     assert not valid.any()  # image corners are outside the mirror / lens circle
-    # a point straight behind a lens (camera frame), or above a mirror's rim (mirror frame)
-    p = np.array([[0.0, 0.0, -1.0]]) if kind in CAMERA_FRAME_KINDS else np.array([[0.0, 0.0, 1.0]])
-    p = rig.blind_point[None] if hasattr(rig, "blind_point") else p
-    assert not rig.project(p)[1].any()
+    # the point the rig declares blind (behind a lens, above a mirror, between two lenses)
+    assert rig.blind_point.shape == (3,)
+    assert not rig.project(rig.blind_point[None])[1].any()
+
+
+@pytest.mark.parametrize("kind,example", ONE_MIRROR_EXAMPLES)
+def test_reflection_law_at_every_mirror_point(kind, example, rng):
+    """Every one-mirror rig: the solved mirror point lies on the surface, the normal bisects the
+    directions to the camera and to the point, and the pixel's traced ray starts there."""
+    rig = make_rig(kind, example)
+    q = rig.valid_region(step=16)
+    o, d, _ = rig.trace(q)
+    p = o + rng.uniform(0.05, 5.0, size=(len(o), 1)) * d
+    M, conv = rig.mirror_points(p)
+    assert conv.all()
+    _, _, F = rig.ray_quadratic(tuple(M.T), (0.0, 0.0, 0.0))  # the implicit surface at M
+    assert np.abs(F).max() < 1e-9 and np.all(rig.on_mirror(np, tuple(M.T)))
+    n = rig.mirror_normal(M)
+    np.testing.assert_allclose(np.linalg.norm(n, axis=-1), 1.0, atol=1e-12)
+    incoming, to_point = rig.incoming(M), normalize(p - M)
+    np.testing.assert_allclose(to_point, incoming - 2 * np.einsum("ij,ij->i", incoming, n)[:, None] * n, atol=1e-9)
+    np.testing.assert_allclose(M, o, atol=1e-10)
+    # the pixel where the camera sees itself (or the mirror's singular apex) is in the image
+    assert rig.in_image(rig.blind_pixel[None]).all()
 
 
 @pytest.mark.parametrize("kind,example", RIG_EXAMPLES)

@@ -11,7 +11,6 @@ central fit.
 from __future__ import annotations
 
 import json
-import sys
 import time
 
 import numpy as np
@@ -20,13 +19,16 @@ import pytest
 from omnibench.dataset import load_dataset
 from omnibench.errors import CalibrationFailed
 from omnibench.methods import METHODS
-from omnibench.methods.jeng_tsai_2008 import ring_gauge, ring_pixels, ring_start_params, tsai_coplanar
+from omnibench.methods.jeng_tsai.ring import ring_gauge, ring_pixels, ring_start_params
+from omnibench.methods.jeng_tsai.tsai_coplanar import tsai_coplanar
 from omnibench.methods.models import MODELS
-from omnibench.observations import RimRingObservation
+from omnibench.observations import RIM_RING, Observations, PointBlock
 from omnibench.observe import observe
 from omnibench.renderers.render import render_dataset
 from omnibench.renderers.rigs import RIGS
 from omnibench.renderers.targets import Chessboard
+
+import board_views
 
 HYPER = RIGS.get("hypercatadioptric")
 MODEL = MODELS.get("hyperbolic-noncentral")
@@ -42,11 +44,11 @@ def rig_params(rig) -> np.ndarray:
                      *mis["rotation"], *mis["translation"]])
 
 
-def ring_observation(rig, sigma=0.0, seed=0) -> RimRingObservation:
+def ring_observation(rig, sigma=0.0, seed=0) -> PointBlock:
     q, v = rig.ring_project()
     noise = sigma * np.random.default_rng(seed).standard_normal((int(v.sum()), 2))
-    return RimRingObservation(rig.ring_points_base()[v], q[v] + noise, np.flatnonzero(v), rig.ring["marks"],
-                              rig.base_z)
+    return PointBlock(rig.ring_points_base()[v], q[v] + noise, np.flatnonzero(v),
+                      {"marks": rig.ring["marks"], "base_z_m": rig.base_z})
 
 
 def pose_errors(params, truth) -> tuple[float, float]:
@@ -121,25 +123,47 @@ def test_datasets_without_a_ring_still_load_and_observe(papers_dataset, tmp_path
     old = load_dataset(tmp_path)
     assert old.rim_ring is None
     a, b = observe(old, "points", 0.5, seed=4), observe(load_dataset(papers_dataset), "points", 0.5, seed=4)
-    assert a.rim_ring is None and len(b.rim_ring) == 12
+    assert RIM_RING not in a.extra and len(b.extra[RIM_RING]) == 12
     for va, vb in zip(a.views, b.views):  # the ring's noise comes from a stream of its own
         np.testing.assert_array_equal(va.image_points, vb.image_points)
-    assert b.subset(b.view_ids[:1]).rim_ring is b.rim_ring
+    assert b.subset(b.view_ids[:1]).extra[RIM_RING] is b.extra[RIM_RING]
+
+
+def test_observations_refuse_unknown_blocks_naming_the_known_ones():
+    with pytest.raises(ValueError, match="unknown observation block 'ring'; valid: rim_ring"):
+        Observations((640, 480), [], {}, extra={"ring": ring_observation(HYPER(HYPER.examples["misaligned"]))})
+
+
+def test_conic_fit_distance_and_line_crossing_on_an_exact_ellipse():
+    from omnibench.detect.conic import conic_line_crossing, conic_residual, fit_conic
+
+    t = np.linspace(0.0, 2 * np.pi, 50, endpoint=False)
+    c, (a, b), rot = np.array([310.0, 250.0]), (120.0, 80.0), 0.3
+    R = np.array([[np.cos(rot), -np.sin(rot)], [np.sin(rot), np.cos(rot)]])
+    p = c + np.stack([a * np.cos(t), b * np.sin(t)], -1) @ R.T
+    k = fit_conic(p)
+    assert np.abs(conic_residual(k, p)).max() < 1e-9
+    near = p[0] + np.outer([0.5, -0.5], R[:, 0])  # half a pixel outside and inside, at the major vertex
+    d = conic_residual(k, near)
+    assert d[0] * d[1] < 0 and np.abs(np.abs(d) - 0.5).max() < 1e-2  # a first-order distance with its side
+    # from the centre along the major axis, the crossing nearest is the vertex
+    np.testing.assert_allclose(conic_line_crossing(k, c, R[:, 0]), p[0], atol=1e-9)
+    assert conic_line_crossing(k, c + [1000.0, 0.0], np.array([0.0, 1.0])) is None  # a line that misses it
 
 
 def test_points_mode_adds_the_modes_noise(papers_dataset):
     ds = load_dataset(papers_dataset)
-    exact = observe(ds, "points", 0.0).rim_ring
-    noisy = observe(ds, "points", 0.5, seed=1).rim_ring
+    exact = observe(ds, "points", 0.0).extra[RIM_RING]
+    noisy = observe(ds, "points", 0.5, seed=1).extra[RIM_RING]
     np.testing.assert_array_equal(exact.image_points, ds.rim_ring["q_true"][exact.point_ids])
     d = noisy.image_points - exact.image_points
     assert 0.2 < d.std() < 0.9
-    assert not np.array_equal(noisy.image_points, observe(ds, "points", 0.5, seed=2).rim_ring.image_points)
+    assert not np.array_equal(noisy.image_points, observe(ds, "points", 0.5, seed=2).extra[RIM_RING].image_points)
 
 
 def test_marks_are_detected_in_the_rendered_ring_image(papers_dataset):
     ds = load_dataset(papers_dataset)
-    ring = observe(ds, "images").rim_ring
+    ring = observe(ds, "images").extra[RIM_RING]
     assert len(ring) == 12 and ring.info["unmatched"] == 0
     err = np.linalg.norm(ring.image_points - ds.rim_ring["q_true"][ring.point_ids], axis=1)
     assert err.max() < 0.1, err  # measured 0.024 px RMS, 0.041 px max
@@ -174,16 +198,14 @@ def test_a_ring_seen_along_its_axis_does_not_give_f():
 
 # -- the method ----------------------------------------------------------------------
 def board_observations(rig, n_views, seed, sigma=0.0):
-    sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
-    from test_jeng_tsai import rig_views
-
-    return rig_views(rig, n_views, seed, sigma)[0]
+    """Exact (or noisy) board views of ``rig`` carrying its priors (the mirror shape)."""
+    return board_views.board_observations(rig, n_views, seed, sigma, with_priors=True)[0]
 
 
 def test_method_starts_from_the_ring_and_fixes_the_gauge():
     rig = HYPER(HYPER.examples["strongly-misaligned"])
     obs = board_observations(rig, 6, seed=2)
-    obs.rim_ring = ring_observation(rig)
+    obs.extra[RIM_RING] = ring_observation(rig)
     # the paper's two stages (the ring only in the start), so that the gauge step runs
     cal = METHODS.get("jeng-tsai-2008")(ring_in_refinement=False).calibrate(obs)
     assert cal.info["start"].startswith("rim-ring") and "16 of 16" in cal.info["start"]
@@ -225,7 +247,7 @@ def test_method_falls_back_to_the_central_fit_without_a_ring():
     assert cal.info["start"].startswith("central fit") and "no rim ring" in cal.info["start"]
     with pytest.raises(CalibrationFailed, match="no rim ring"):
         METHODS.get("jeng-tsai-2008")(start="rim-ring").calibrate(obs)
-    obs.rim_ring = ring_observation(rig)
+    obs.extra[RIM_RING] = ring_observation(rig)
     assert METHODS.get("jeng-tsai-2008")(start="central").calibrate(obs).info["start"] == \
         "central fit (gasparini-2009, unified model): asked for"
 
@@ -233,7 +255,7 @@ def test_method_falls_back_to_the_central_fit_without_a_ring():
 def test_the_ring_start_reaches_a_tilted_camera_the_central_start_misses():
     rig = HYPER(TILTED)
     obs = board_observations(rig, 8, seed=2)
-    obs.rim_ring = ring_observation(rig)
+    obs.extra[RIM_RING] = ring_observation(rig)
     truth = rig_params(rig)
     ring = METHODS.get("jeng-tsai-2008")().calibrate(obs)
     assert "f from the ring" in ring.info["start"]  # the central fit's f is 156 px off: the ring rejects it
@@ -244,7 +266,7 @@ def test_the_ring_start_reaches_a_tilted_camera_the_central_start_misses():
 
 def test_images_mode_end_to_end(papers_dataset):
     obs = observe(load_dataset(papers_dataset), "images")
-    assert len(obs.views) == 5 and len(obs.rim_ring) == 12
+    assert len(obs.views) == 5 and len(obs.extra[RIM_RING]) == 12
     rig = HYPER(HYPER.examples["jeng-tsai-2008"])
     truth = rig_params(rig)
     cal = METHODS.get("jeng-tsai-2008")(ring_in_refinement=True).calibrate(obs)
@@ -257,7 +279,7 @@ def test_the_ring_in_the_refinement_pins_the_camera():
     """The paper's second stage (boards only) lets the tilt trade against the principal point under noise."""
     rig = HYPER(HYPER.examples["jeng-tsai-2008"])
     obs = board_observations(rig, 8, seed=2, sigma=0.5)
-    obs.rim_ring = ring_observation(rig, 0.5, seed=100)
+    obs.extra[RIM_RING] = ring_observation(rig, 0.5, seed=100)
     truth = rig_params(rig)
     boards = METHODS.get("jeng-tsai-2008")(ring_in_refinement=False).calibrate(obs)
     both = METHODS.get("jeng-tsai-2008")(ring_in_refinement=True).calibrate(obs)
@@ -284,7 +306,7 @@ def _measure(examples=("jeng-tsai-2008", "strongly-misaligned", "tilted"), reps=
                 rows = []
                 for rep in range(reps if sigma else 1):
                     obs = board_observations(rig, views, seed=2 + rep, sigma=sigma)
-                    obs.rim_ring = ring_observation(rig, sigma, seed=100 + rep)
+                    obs.extra[RIM_RING] = ring_observation(rig, sigma, seed=100 + rep)
                     t0 = time.perf_counter()
                     try:
                         cal = METHODS.get("jeng-tsai-2008")(start=start.split("+")[0],
@@ -322,12 +344,12 @@ def _measure_images(examples=("jeng-tsai-2008", "strongly-misaligned", "tilted")
             t0 = time.perf_counter()
             obs = observe(load_dataset(f"{tmp}/ds"), "images")
             t_detect = time.perf_counter() - t0
-        info = obs.rim_ring.info
+        info = obs.extra[RIM_RING].info
         cals = [METHODS.get("jeng-tsai-2008")(ring_in_refinement=r).calibrate(obs) for r in (False, True)]
         st = cals[0].info["ring_start"]["params"]
         s_err = pose_errors(np.array([st[n] for n in MODEL.param_names]), truth)
         f_err = [pose_errors(c.param_vector, truth) for c in cals]
-        print(f"{ex} | {t_render:.1f} | {t_detect:.1f} | {len(obs.rim_ring)} / {info['visible']} | "
+        print(f"{ex} | {t_render:.1f} | {t_detect:.1f} | {len(obs.extra[RIM_RING])} / {info['visible']} | "
               f"{info['rms_to_truth_px']:.4f}, {info['max_to_truth_px']:.4f} | {s_err[0]:.3f}, {s_err[1]:.3f} | "
               f"{f_err[0][0]:.4f}, {f_err[0][1]:.4f} / {f_err[1][0]:.4f}, {f_err[1][1]:.4f}")
 

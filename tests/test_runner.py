@@ -10,33 +10,13 @@ from omnibench.bench.cli import main
 from omnibench.bench.runner import run_suite, split_views
 from omnibench.bench.suite import load_suite
 
-SUITE = """\
-[suite]
-name = "spine"
-seed = 5
-views = 12
-heldout_fraction = 0.25
-methods = ["opencv-omnidir-ucm", "opencv-omnidir", "opencv-fisheye"]
+from suite_text import suite_toml
 
-[[suite.observations]]
-mode = "points"
-sigma_px = 0.0
-
-[[suite.observations]]
-mode = "points"
-sigma_px = 0.5
-
-[[rigs]]
-name = "hyper-central"
-[rigs.rig]
-kind = "hypercatadioptric"
-
-[[rigs]]
-name = "fisheye"
-[rigs.rig]
-kind = "fisheye"
-fov_deg = 170.0
-"""
+SPINE = dict(name="spine", seed=5, views=12, heldout_fraction=0.25,
+             methods=["opencv-omnidir-ucm", "opencv-omnidir", "opencv-fisheye"], observations=[0.0, 0.5])
+RIGS = {"hyper-central": {"rig": {"kind": "hypercatadioptric"}},
+        "fisheye": {"rig": {"kind": "fisheye", "fov_deg": 170.0}}}
+SUITE = suite_toml(**SPINE, rigs=RIGS)
 
 
 @pytest.fixture(scope="module")
@@ -169,11 +149,10 @@ def test_cli_lists_registries(capsys):
 
 def test_configured_external_method_runs_in_a_suite(tmp_path):
     """A [[methods]] table names a command line calibrator; its rows carry the table's name."""
-    text = SUITE.replace('methods = ["opencv-omnidir-ucm", "opencv-omnidir", "opencv-fisheye"]',
-                         'methods = ["opencv-omnidir"]').replace("views = 12", "views = 8")
-    text = text.split("[[rigs]]\nname = \"fisheye\"")[0]
-    text += ('\n[[methods]]\nname = "my-omnidir"\nkind = "external"\ntimeout_s = 60\n'
-             'command = "{python} -m omnibench.interop.example_calibrator {input} {output}"\n')
+    external = {"name": "my-omnidir", "kind": "external", "timeout_s": 60,
+                "command": "{python} -m omnibench.interop.example_calibrator {input} {output}"}
+    text = suite_toml(**{**SPINE, "methods": ["opencv-omnidir"], "views": 8},
+                      rigs={"hyper-central": RIGS["hyper-central"]}, method_tables=[external])
     (tmp_path / "s.toml").write_text(text)
     suite = load_suite(tmp_path / "s.toml")
     assert suite.methods == ["opencv-omnidir", "my-omnidir"]
@@ -189,7 +168,7 @@ def test_configured_external_method_runs_in_a_suite(tmp_path):
 def test_bad_methods_table_is_located(tmp_path):
     from omnibench.errors import ConfigError
 
-    text = SUITE + '\n[[methods]]\nname = "x"\nkind = "external"\ncomand = "true"\n'
+    text = suite_toml(**SPINE, rigs=RIGS, method_tables=[{"name": "x", "kind": "external", "comand": "true"}])
     (tmp_path / "s.toml").write_text(text)
     with pytest.raises(ConfigError, match=r"s.toml:\d+: .*comand"):
         load_suite(tmp_path / "s.toml")

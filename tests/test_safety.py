@@ -21,32 +21,17 @@ from omnibench.errors import CalibrationFailed, ConfigError
 from omnibench.methods import METHODS
 from omnibench.methods.base import Calibration
 
+from suite_text import suite_toml, write_suite_file
+
 ROOT = Path(__file__).resolve().parent.parent
 RIG = ROOT / "bench" / "rigs" / "fisheye-equidistant-180.toml"
 
-SUITE = """\
-[suite]
-name = "safety"
-seed = 4
-views = 6
-heldout_fraction = 0.34
-methods = ["opencv-omnidir-ucm"]
-
-[[suite.observations]]
-mode = "points"
-sigma_px = 0.3
-
-[[rigs]]
-name = "hyper"
-[rigs.rig]
-kind = "hypercatadioptric"
-"""
+SUITE = suite_toml("safety", seed=4, views=6, heldout_fraction=0.34, methods=["opencv-omnidir-ucm"],
+                   observations=[0.3])
 
 
 def _suite(tmp_path, text=SUITE, name="s.toml"):
-    p = tmp_path / name
-    p.write_text(text)
-    return p
+    return write_suite_file(tmp_path, text, name)
 
 
 def _err(capsys) -> str:

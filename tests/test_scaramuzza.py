@@ -21,13 +21,8 @@ SIZE = (1024, 768)
 MODEL = MODELS.get("scaramuzza")
 TRUE = np.array([300.0, 302.0, 515.0, 380.0, -0.3, 0.02, -0.01, 0.0, 0.0])
 
-# (id, params, valid out to (deg), invalid from (deg) or None): kept to rho <~ 2.5 so that the
-# generic finite-difference Jacobian check (step 1e-6) resolves the a5, a6 columns
-CASES = [
-    ("narrow", [500.0, 500.0, 512.0, 384.0, 0.1, 0.0, 0.0, 0.0, 0.0], 55.0, 58.0),
-    ("fisheye", [300.0, 301.0, 515.0, 380.0, -0.6, 0.02, -0.01, 0.001, -0.0002], 120.0, None),
-    ("wide-fold", [300.0, 300.0, 512.0, 384.0, -0.5, 0.0, 0.03, 0.0, 0.0], 108.0, 112.0),
-]
+# the model's declared examples (methods/models/scaramuzza.py): (id, params, valid out to, invalid from (deg))
+CASES = [(cid, list(e.params), e.valid_to_deg, e.invalid_from_deg) for cid, e in MODEL.examples.items()]
 
 
 def test_cases_domains():
@@ -114,18 +109,12 @@ def test_recovers_exact_synthetic_model(exact_views):
 
 
 def _para_central(n_views, seed):
+    """The central paracatadioptric rig and exact corners of its board views."""
+    from board_views import board_observations
     from omnibench.renderers.rigs import RIGS
-    from omnibench.renderers.render import ground_truth
-    from omnibench.renderers.poses import PoseSampler
-    from omnibench.renderers.targets import Chessboard
-    from omnibench.observations import Observations, ViewObservation
 
     rig = RIGS.get("paracatadioptric")({})
-    target = Chessboard({"inner_corners": [9, 6], "square_m": 0.04})
-    poses = PoseSampler(rig, target).sample(n_views, np.random.default_rng(seed))
-    views = [ViewObservation(k, target.points, g["q"], np.arange(len(target.points)))
-             for k, g in enumerate(ground_truth(rig, target, poses))]
-    return rig, Observations(image_size=rig.image_size, views=views, target={"kind": "chessboard"})
+    return rig, board_observations(rig, n_views, seed)[0]
 
 
 def test_recovers_the_central_paracatadioptric_rig():

@@ -1,38 +1,17 @@
 """Suite files: validated completely, errors name the file, line and valid choices."""
 
-import textwrap
-
 import pytest
 
 from omnibench.bench.suite import load_suite
 from omnibench.errors import ConfigError
 
-GOOD = """\
-[suite]
-name = "t"
-seed = 3
-views = 6
-methods = ["opencv-omnidir-ucm"]
+from suite_text import suite_toml, write_suite_file
 
-[[suite.observations]]
-mode = "points"
-sigma_px = 0.5
-
-[[rigs]]
-name = "hyper"
-[rigs.rig]
-kind = "hypercatadioptric"
-"""
-
-
-def write(tmp_path, text, name="s.toml"):
-    p = tmp_path / name
-    p.write_text(textwrap.dedent(text))
-    return p
+GOOD = suite_toml("t", seed=3, views=6, methods=["opencv-omnidir-ucm"])
 
 
 def test_good_suite_loads(tmp_path):
-    s = load_suite(write(tmp_path, GOOD))
+    s = load_suite(write_suite_file(tmp_path, GOOD))
     assert s.name == "t" and s.methods == ["opencv-omnidir-ucm"]
     assert s.observations == [{"mode": "points", "sigma_px": 0.5}]
     assert s.rigs[0].rig.kind == "hypercatadioptric"
@@ -66,29 +45,29 @@ def test_quick_suite_loads():
 def test_errors_name_file_line_and_choices(tmp_path, old, new, line, pattern):
     assert old in GOOD
     with pytest.raises(ConfigError, match=pattern):
-        load_suite(write(tmp_path, GOOD.replace(old, new)))
+        load_suite(write_suite_file(tmp_path, GOOD.replace(old, new)))
 
 
 def test_rig_by_path_relative_to_suite(tmp_path):
     (tmp_path / "rigs").mkdir()
     (tmp_path / "rigs" / "f.toml").write_text('[rig]\nkind = "fisheye"\nfov_deg = 190.0\n')
     text = GOOD.replace('[rigs.rig]\nkind = "hypercatadioptric"\n', 'file = "rigs/f.toml"\n')
-    s = load_suite(write(tmp_path, text))
+    s = load_suite(write_suite_file(tmp_path, text))
     assert s.rigs[0].rig.spec["fov_deg"] == 190.0
     (tmp_path / "rigs" / "f.toml").write_text('[rig]\nkind = "fisheye"\nfov_deg = 390.0\n')
     with pytest.raises(ConfigError, match=r"f.toml.*fov_deg must be in \(0, 200\]"):
-        load_suite(write(tmp_path, text))
+        load_suite(write_suite_file(tmp_path, text))
 
 
 def test_malformed_toml_names_the_file(tmp_path):
     with pytest.raises(ConfigError, match=r"s.toml: malformed TOML"):
-        load_suite(write(tmp_path, GOOD + "\n[suite\n"))
+        load_suite(write_suite_file(tmp_path, GOOD + "\n[suite\n"))
 
 
 def test_a_rig_entry_can_bring_its_own_target(tmp_path):
     text = GOOD + '[rigs.target]\nkind = "corner-cube"\ninner_corners = [5, 5]\n'
-    s = load_suite(write(tmp_path, text))
+    s = load_suite(write_suite_file(tmp_path, text))
     assert s.rigs[0].target["kind"] == "corner-cube" and s.rigs[0].target["inner_corners"] == [5, 5]
     assert s.target["kind"] == "chessboard"  # the suite's own target is unchanged
     with pytest.raises(ConfigError, match=r"s.toml:.*target kind"):
-        load_suite(write(tmp_path, GOOD + '[rigs.target]\nkind = "cube"\n'))
+        load_suite(write_suite_file(tmp_path, GOOD + '[rigs.target]\nkind = "cube"\n'))

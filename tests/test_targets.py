@@ -1,9 +1,11 @@
-"""Targets: chessboard, circle grid and corner cube; their points, textures, poses and detectors."""
+"""Targets: chessboard, circle grid and corner cube; their points, textures, poses and detectors (the
+detection room's registry, one render per kind)."""
 
 import numpy as np
 import pytest
 
 from omnibench.conventions import transform_points
+from omnibench.detect import DETECTORS
 from omnibench.errors import ConfigError
 from omnibench.renderers.poses import PoseSampler
 from omnibench.renderers.rigs import load_rig
@@ -131,35 +133,69 @@ def rendered(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("targets")
     rig = load_rig(SMALL_FISHEYE)
-    return {name: load_dataset(render_dataset(rig, load_target(TARGETS[name]), 3, 4, root / name))
-            for name in TARGETS if name != "chessboard"}
+    return {name: load_dataset(render_dataset(rig, load_target(TARGETS[name]), 3, 4, root / name)) for name in TARGETS}
+
+
+def test_every_target_kind_has_a_detector_and_a_render():
+    assert DETECTORS.names() == sorted(KINDS)
+    assert {t.get("kind", "chessboard") for t in TARGETS.values()} == set(KINDS)
 
 
 @pytest.mark.render
-@pytest.mark.parametrize("name", ["circle-grid", "circle-grid-asymmetric", "corner-cube"])
-def test_detectors_find_every_point(rendered, name):
-    """Circle grids: every centre within 0.15 px RMS; corner cube: all three faces' corners."""
+@pytest.mark.parametrize("kind", DETECTORS.names())
+def test_every_detector_finds_every_point(rendered, kind):
+    """Through the registry, as ``observe`` calls it: every point of every view matched to its
+    ``q_true`` (corner cube: all three faces' corners), within 0.15 px RMS."""
     import cv2
 
+    from omnibench.detect import detect_target
     from omnibench.observe import match_to_truth
-    from omnibench.renderers.detect import detect_chessboards, detect_circle_grid
 
-    ds = rendered[name]
-    t = ds.target
-    assert ds.meta["target"]["kind"] == t["kind"]
-    errors = []
-    for v in ds.views:
-        gray = cv2.imread(str(ds.image_path(v)), cv2.IMREAD_GRAYSCALE)
-        if t["kind"] == "circle-grid":
-            det = detect_circle_grid(gray, t["grid"], t["asymmetric"])
-            boards = [] if det is None else [det]
-        else:
-            boards = detect_chessboards(gray, t["inner_corners"], 3)
-        ids = []
-        for det in boards:
-            i, q = match_to_truth(det, v.q_true, 3.0)
-            ids += i.tolist()
-            errors.append(np.linalg.norm(q - v.q_true[i], axis=-1))
-        assert sorted(ids) == list(range(len(ds.points))), f"view {v.index}: {len(ids)} of {len(ds.points)}"
-    rms = float(np.sqrt(np.mean(np.concatenate(errors) ** 2)))
-    assert rms < 0.15, f"{name}: {rms:.3f} px RMS"
+    names = [name for name, t in TARGETS.items() if t.get("kind", "chessboard") == kind]
+    for name in names:
+        ds = rendered[name]
+        assert ds.target["kind"] == kind
+        errors = []
+        for v in ds.views:
+            det = detect_target(cv2.imread(str(ds.image_path(v)), cv2.IMREAD_GRAYSCALE), ds.target)
+            assert det is not None, f"{name}, view {v.index}: not detected"
+            ids, q = match_to_truth(det, v.q_true, 3.0)
+            assert len(ids) == len(det) and sorted(ids) == list(range(len(ds.points))), \
+                f"{name}, view {v.index}: {len(ids)} of {len(ds.points)} matched, {len(det)} detected"
+            errors.append(np.linalg.norm(q - v.q_true[ids], axis=-1))
+        rms = float(np.sqrt(np.mean(np.concatenate(errors) ** 2)))
+        assert rms < 0.15, f"{name}: {rms:.3f} px RMS"
+
+
+def test_unknown_target_kinds_and_real_corner_cubes_are_refused_with_reasons():
+    from omnibench.detect import detect_target
+
+    gray = np.full((40, 60), 128, np.uint8)
+    with pytest.raises(ConfigError, match="unknown target kind 'aruco'; valid: " + ", ".join(sorted(KINDS))):
+        detect_target(gray, {"kind": "aruco"})
+    with pytest.raises(ConfigError, match="without q_true"):
+        detect_target(gray, load_target(TARGETS["corner-cube"]).to_dict(), real=True)
+    assert detect_target(gray, {"inner_corners": [6, 5]}) is None  # a board's default kind; nothing to find
+
+
+def test_the_detection_room_imports_one_way():
+    """The room imports none of the rooms that use it, nor the observer; the observer (core) no renderers,
+    interop or methods: they import the room, never the other way."""
+    from omnibench.fingerprint import closure
+
+    users = ("omnibench.renderers", "omnibench.interop", "omnibench.methods", "omnibench.bench", "omnibench.reports")
+    room = closure("omnibench.detect")
+    assert not [m for m in room if m.startswith(users + ("omnibench.observe", "omnibench.dataset"))], list(room)
+    assert not [m for m in closure("omnibench.observe") if m.startswith(users)]
+
+
+def test_the_observers_cache_fingerprint_covers_every_detector():
+    """Observations are cached under the fingerprint of the observer's import closure: every registered
+    detector's module (and the real-image and rim-ring detectors) must be in it, or a changed detector
+    would hand out stale cached observations."""
+    from omnibench.fingerprint import closure
+
+    observer = set(closure("omnibench.observe"))
+    needed = {fn.__module__ for _, fn in DETECTORS.items()} | {"omnibench.detect.real_chessboard",
+                                                               "omnibench.detect.rim_ring"}
+    assert needed <= observer, sorted(needed - observer)

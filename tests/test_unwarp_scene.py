@@ -17,6 +17,8 @@ from omnibench.methods.base import Calibration
 from omnibench.methods.models import MODELS
 from omnibench.renderers.jeng_tsai_scene import PseudoScene, render_pseudo_scene
 
+from suite_text import suite_toml
+
 RIG_FILE = Path(__file__).resolve().parent.parent / "bench" / "rigs" / "hyper-jeng-tsai-2008.toml"
 SMALL_VIEWS = {"view_width": 64, "view_height": 48, "ground_depth_m": 2.0, "top_size_m": 4.0,
                "side_distance_m": np.sqrt(2.0), "side_width_m": 2.0 * np.sqrt(2.0), "side_height_m": 2.0,
@@ -93,29 +95,9 @@ def test_single_viewpoint_unwarping_slants_the_verticals(rig):
         assert unwarp_errors(fitted, rig, P, q_true, ok_true)["ray_deg_mean"] > 0.1
 
 
-SUITE = """\
-[suite]
-name = "unwarp-mini"
-seed = 3
-views = 6
-heldout_fraction = 0.34
-methods = ["jeng-tsai-2008", "gasparini-2009"]
-
-[[suite.observations]]
-mode = "points"
-sigma_px = 0.0
-
-[suite.unwarp]
-rig = "jt"
-central = ["gasparini-2009"]
-spp = 2
-view_width = 64
-view_height = 48
-
-[[rigs]]
-name = "jt"
-file = "RIG"
-"""
+SUITE = suite_toml("unwarp-mini", seed=3, views=6, heldout_fraction=0.34, methods=["jeng-tsai-2008", "gasparini-2009"],
+                   observations=[0.0], rigs={"jt": {"file": "RIG"}},
+                   unwarp={"rig": "jt", "central": ["gasparini-2009"], "spp": 2, "view_width": 64, "view_height": 48})
 
 
 def _suite(tmp_path, text=SUITE):

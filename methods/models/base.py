@@ -12,10 +12,23 @@ How to add a camera model (a checklist, COLMAP-style):
    in the camera frame of :mod:`omnibench.conventions`. Out-of-domain inputs
    give ``valid = False`` (and finite garbage or NaN in the output), never an
    exception.
-5. Register it with ``@MODELS.register(name)`` and import the module in
+5. Declare, beside the formulas, what the tests and the report need (the
+   registry-parametrised ``test_every_model_declares_its_examples`` in
+   ``tests/test_models.py`` names any that is missing):
+   ``examples`` (id -> :class:`DomainExample`: a few parameter vectors with
+   the angle out to which every direction is valid and the angle past which
+   none is; the first is the typical one), ``calibration_example`` (a
+   :class:`CalibrationExample`: exact parameters and a board scene a method
+   of this model must recover them from) and ``family`` (the block of a rig's
+   ``equivalent()`` whose ``fx fy``, ``xi``, ``alpha`` mean what this model's
+   do, for the report's ``f_rel_err`` / ``xi_abs_err``; ``None`` where none
+   does).
+6. Register it with ``@MODELS.register(name)`` and import the module in
    ``methods/models/__init__.py``. The generic tests in
-   ``tests/test_models.py`` then cover it (round trip, domain, Jacobians).
-6. For the bundle adjustment (``methods/ba.py``): override ``project_jac``
+   ``tests/test_models.py`` then cover it (round trip, domain, Jacobians,
+   the numeric-Jacobian default, ``from_ucm``), ``tests/test_methods.py``
+   every method of this model on its ``calibration_example``.
+7. For the bundle adjustment (``methods/ba.py``): override ``project_jac``
    with analytic Jacobians (the default is numeric, central differences),
    ``from_ucm`` (or ``starts_from_ucm``) where the default start is poor,
    and ``prior_residuals`` for
@@ -28,12 +41,47 @@ How to add a camera model (a checklist, COLMAP-style):
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from typing import ClassVar
 
 import numpy as np
 
 # Relative step of the numeric Jacobians (central differences).
 _NUMERIC_STEP = 1e-6
+
+
+@dataclass(frozen=True)
+class DomainExample:
+    """A parameter vector of a model for the generic tests, with the domain it has.
+
+    params: in ``param_names`` order (pixels, radians); valid_to_deg: every
+    direction out to this angle off the optical axis is valid and round
+    trips; invalid_from_deg: every direction past this angle is invalid
+    (None: the domain reaches the backward axis).
+    """
+
+    params: tuple[float, ...]
+    valid_to_deg: float
+    invalid_from_deg: float | None
+
+
+@dataclass(frozen=True)
+class CalibrationExample:
+    """A synthetic calibration scene of a model: what a method of it must recover.
+
+    params: the exact parameters (``param_names`` order); board_angle_deg:
+    the largest angle off axis of the board centres (the scene of
+    :func:`~omnibench.methods.synthetic.example_observations`: a 9x6 board
+    of 0.04 m squares about 0.35 m away, 1024x768 pixels, every corner of a
+    view inside the image and the domain); training_views: how many views
+    to calibrate on; priors: what the scene supplies besides its planar
+    target (``mirror_shape`` for a model of a known mirror).
+    """
+
+    params: tuple[float, ...]
+    board_angle_deg: float
+    training_views: int = 12
+    priors: dict = field(default_factory=dict)
 
 
 class CameraModel:
@@ -49,6 +97,11 @@ class CameraModel:
     central: ClassVar[bool] = True
     # False for models whose domain ends at z > 0 (pinholes; mrcal's name for it)
     can_project_behind_camera: ClassVar[bool] = True
+    # Declared by every model, with no default (a missing one is an AttributeError, never a silent NaN;
+    # tests/test_models.py says which to declare): see the checklist above.
+    examples: ClassVar[dict[str, DomainExample]]
+    calibration_example: ClassVar[CalibrationExample]
+    family: ClassVar[str | None]
 
     @classmethod
     def project(cls, params: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

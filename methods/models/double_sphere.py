@@ -6,7 +6,7 @@ import numpy as np
 
 from . import MODELS
 from ._core import chain, normalised, pixels, stack_rows, unit
-from .base import CameraModel
+from .base import CalibrationExample, CameraModel, DomainExample
 
 
 @MODELS.register("double-sphere")
@@ -53,6 +53,18 @@ class DoubleSphereModel(CameraModel):
 
     name = "double-sphere"
     param_names = ("fx", "fy", "cx", "cy", "xi", "alpha")
+    examples = {
+        # Usenko's typical values; the fold is at 123.2 deg (Usenko's w2 bound: 122.1)
+        "xi-0.2-a0.6": DomainExample((350.0, 351.0, 512.0, 384.0, -0.2, 0.6), 123.0, 123.5),
+        # fold at 142.2 deg (w2 bound: 135.8)
+        "xi0.5-a0.7": DomainExample((250.0, 251.0, 515.0, 380.0, 0.5, 0.7), 141.5, 142.5),
+        # the equisolid lens r = 2 f sin(theta / 2): the whole sphere but the backward axis
+        "equisolid": DomainExample((460.0, 460.0, 511.5, 383.5, 1.0, 1.0), 179.0, None),
+        # w1 = 1, w2 = 1: the whole sphere but the backward axis
+        "xi0.3-a0.5": DomainExample((300.0, 300.0, 512.0, 384.0, 0.3, 0.5), 175.0, None),
+    }
+    calibration_example = CalibrationExample((250.0, 251.0, 515.0, 380.0, -0.2, 0.6), 105.0)
+    family = "double-sphere"
     XI_STARTS = (0.0, -0.3, 0.3)  # starts of the bundle adjustment
 
     @staticmethod

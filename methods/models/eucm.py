@@ -6,7 +6,7 @@ import numpy as np
 
 from . import MODELS
 from ._core import chain, normalised, pixels, stack_rows, unit
-from .base import CameraModel
+from .base import CalibrationExample, CameraModel, DomainExample
 
 
 @MODELS.register("eucm")
@@ -39,6 +39,16 @@ class EnhancedUnifiedModel(CameraModel):
 
     name = "eucm"
     param_names = ("fx", "fy", "cx", "cy", "alpha", "beta")
+    examples = {
+        # w = (1 - alpha) / alpha: z > -w d ends at 133.2 deg
+        "a0.6-b1.1": DomainExample((250.0, 251.0, 512.0, 384.0, 0.6, 1.1), 128.0, 134.0),
+        # w = alpha / (1 - alpha): the denominator vanishes at 130.3 deg
+        "a0.4-b0.9": DomainExample((300.0, 301.0, 515.0, 380.0, 0.4, 0.9), 125.0, 131.0),
+        # alpha = 0.5, beta = 1: stereographic, the whole sphere but the backward axis
+        "stereographic": DomainExample((250.0, 250.0, 511.5, 383.5, 0.5, 1.0), 175.0, None),
+    }
+    calibration_example = CalibrationExample((250.0, 251.0, 515.0, 380.0, 0.6, 1.1), 115.0)
+    family = "eucm"
 
     @staticmethod
     def _w(alpha: float) -> float:

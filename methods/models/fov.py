@@ -6,7 +6,7 @@ import numpy as np
 
 from . import MODELS
 from ._core import chain, normalised, pixels, unit
-from .base import CameraModel
+from .base import CalibrationExample, CameraModel, DomainExample
 
 
 @MODELS.register("fov")
@@ -33,6 +33,12 @@ class FOVModel(CameraModel):
 
     name = "fov"
     param_names = ("fx", "fy", "cx", "cy", "w")
+    examples = {
+        "w1.2": DomainExample((300.0, 301.0, 515.0, 380.0, 1.2), 175.0, None),
+        "w2.6": DomainExample((200.0, 200.0, 512.0, 384.0, 2.6), 175.0, None),
+    }
+    calibration_example = CalibrationExample((250.0, 251.0, 515.0, 380.0, 1.9), 115.0)
+    family = None  # no rig gives an equivalent FOV block
     _W0 = 1.0  # start for w (radians) when fitting from a UCM
 
     @classmethod

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from omnibench.conventions import rotvec_to_matrix
 
 from . import MODELS
-from .base import CameraModel
+from .base import CalibrationExample, CameraModel, DomainExample
 
 _NEWTON_ITERS = 30
 _NEWTON_TOL = 1e-13  # on the mirror point, relative to a
@@ -24,6 +26,74 @@ def _rotation_and_right_jacobian(r):
     else:
         a, b, c = np.sin(theta) / theta, (1 - np.cos(theta)) / theta**2, (theta - np.sin(theta)) / theta**3
     return np.eye(3) + a * K + b * K @ K, np.eye(3) - b * K + c * K @ K
+
+
+def _path_derivatives(x, y, a, b, C, px, py, pz):
+    """The path's gradient and Hessian over the mirror point's ``(x, y)``, one ``(N,)`` array per entry.
+
+    Path ``|M - C| + |M - p|``, ``M = (x, y, h(x, y))`` on the mirror, ``C (3,)``
+    the camera centre, ``p = (px, py, pz)`` the scene points (mirror frame,
+    metres). With ``u_i`` the unit vectors from ``C`` and ``p`` to ``M``,
+    ``u = u_1 + u_2``, ``j_x = (1, 0, h_x)`` and ``j_y = (0, 1, h_y)``:
+    ``g = (j_x . u, j_y . u)`` and
+    ``H_kl = sum_i (j_k . j_l - (u_i . j_k)(u_i . j_l)) / d_i + u_z h_kl``.
+    Written per coordinate: the Newton loop runs it several times per
+    projection on a few dozen points, where each numpy call's overhead, not
+    the arithmetic, is the cost. Returns ``(gx, gy, Hxx, Hxy, Hyy)`` and what
+    the Jacobians need, ``(h, S, hx, hy, u1, u2, d1, d2)`` (``u_i`` as
+    ``(x, y, z)`` tuples).
+    """
+    c = np.sqrt(a * a + b * b)
+    S = np.sqrt(1.0 + (x * x + y * y) / (a * a))
+    hx, hy = b * x / (a * a * S), b * y / (a * a * S)
+    k = b / (a**4 * S**3)
+    hxx, hyy, hxy = b / (a * a * S) - k * x * x, b / (a * a * S) - k * y * y, -k * x * y
+    h = -c + b * S
+    e1x, e1y, e1z = x - C[0], y - C[1], h - C[2]
+    e2x, e2y, e2z = x - px, y - py, h - pz
+    d1 = np.sqrt(e1x * e1x + e1y * e1y + e1z * e1z)
+    d2 = np.sqrt(e2x * e2x + e2y * e2y + e2z * e2z)
+    d1, d2 = np.where(d1 > 0, d1, 1.0), np.where(d2 > 0, d2, 1.0)
+    u1x, u1y, u1z = e1x / d1, e1y / d1, e1z / d1
+    u2x, u2y, u2z = e2x / d2, e2y / d2, e2z / d2
+    uz = u1z + u2z
+    gx, gy = (u1x + u2x) + uz * hx, (u1y + u2y) + uz * hy
+    jxx, jyy, jxy = 1.0 + hx * hx, 1.0 + hy * hy, hx * hy
+    a1x, a1y = u1x + u1z * hx, u1y + u1z * hy
+    a2x, a2y = u2x + u2z * hx, u2y + u2z * hy
+    Hxx = (jxx - a1x * a1x) / d1 + (jxx - a2x * a2x) / d2 + uz * hxx
+    Hyy = (jyy - a1y * a1y) / d1 + (jyy - a2y * a2y) / d2 + uz * hyy
+    Hxy = (jxy - a1x * a1y) / d1 + (jxy - a2x * a2y) / d2 + uz * hxy
+    return (gx, gy, Hxx, Hxy, Hyy), (h, S, hx, hy, (u1x, u1y, u1z), (u2x, u2y, u2z), d1, d2)
+
+
+def _newton_step(x, y, a, b, C, px, py, pz):
+    """One damped Newton step ``(step_x, step_y, |step|)`` (metres, ``(N,)`` each) towards the path's stationarity.
+
+    Arguments as :func:`_path_derivatives`. Steps are capped at ``a / 2``; a
+    singular Hessian gives no step.
+    """
+    (gx, gy, Hxx, Hxy, Hyy), _ = _path_derivatives(x, y, a, b, C, px, py, pz)
+    det = Hxx * Hyy - Hxy * Hxy
+    good = np.abs(det) > 1e-300
+    det = np.where(good, det, 1.0)
+    step_x = np.where(good, (Hyy * gx - Hxy * gy) / det, 0.0)
+    step_y = np.where(good, (Hxx * gy - Hxy * gx) / det, 0.0)
+    norm = np.sqrt(step_x * step_x + step_y * step_y)
+    cap = np.minimum(1.0, 0.5 * a / np.maximum(norm, 1e-300))
+    return step_x * cap, step_y * cap, norm
+
+
+@lru_cache(maxsize=8)
+def _camera_of(key: bytes):
+    """:meth:`HyperbolicNonCentralModel._camera` of the parameters ``a b rim rx ry rz tx ty tz`` packed in ``key``."""
+    a, b, _, rx, ry, rz, tx, ty, tz = np.frombuffer(key, dtype=float)
+    c = np.sqrt(a * a + b * b)
+    R, J_r = _rotation_and_right_jacobian(np.array([rx, ry, rz]))
+    C = np.array([tx, ty, tz - 2.0 * c])
+    for m in (R, J_r, C):
+        m.setflags(write=False)
+    return R, J_r, C
 
 
 @MODELS.register("hyperbolic-noncentral")
@@ -69,17 +139,27 @@ class HyperbolicNonCentralModel(CameraModel):
 
     name = "hyperbolic-noncentral"
     param_names = ("fx", "fy", "cx", "cy", "kappa", "a", "b", "rim_radius", "rx", "ry", "rz", "tx", "ty", "tz")
+    examples = {  # aligned, so central; 2 mm mirror so points 1 cm away are outside it; the rim is at 104.5 deg
+        "aligned-small": DomainExample((780.0, 781.0, 511.5, 383.5, 0.0, 0.002, 0.002, 0.003, 0, 0, 0, 0, 0, 0),
+                                       100.0, 106.0),
+    }
+    # the hypercatadioptric rig's "misaligned" example; its mirror is the known prior
+    calibration_example = CalibrationExample(
+        (780.0, 780.0, 511.5, 383.5, 0.0, 0.02, 0.02, 0.03, 0.01, -0.02, 0.005, 0.002, -0.001, 0.003), 80.0,
+        priors={"mirror_shape": {"kind": "hyperboloid", "a": 0.02, "b": 0.02, "rim_radius": 0.03}})
+    family = None  # no rig gives an equivalent block of this model: only the principal point compares
     central = False
 
     # -- geometry helpers ------------------------------------------------------------
     @staticmethod
     def _camera(params):
-        rx, ry, rz, tx, ty, tz = params[8:14]
-        a, b = params[5], params[6]
-        c = np.sqrt(a * a + b * b)
-        R, J_r = _rotation_and_right_jacobian(np.array([rx, ry, rz]))
-        C = np.array([tx, ty, tz - 2.0 * c])
-        return R, J_r, C
+        """``(R, J_r, C)``: the camera's rotation ``(3, 3)`` (``p_mirror = R p_cam + C``), the right Jacobian
+        ``(3, 3)`` of its rotation vector and its centre ``C (3,)`` in the mirror frame (metres).
+
+        Read-only arrays, remembered for the last few cameras: a pose solve
+        projects through one camera hundreds of times.
+        """
+        return _camera_of(np.asarray(params[5:14], dtype=float).tobytes())
 
     @staticmethod
     def _surface(xy, a, b):
@@ -98,33 +178,19 @@ class HyperbolicNonCentralModel(CameraModel):
     def _stationarity(xy, a, b, C, p):
         """The path's gradient ``g (N, 2)`` over the mirror point's ``(x, y)`` and its Hessian ``(N, 2, 2)``.
 
-        Path ``|M - C| + |M - p|``, ``M = (x, y, h(x, y))``. With ``u_i`` the unit
-        vectors from ``C`` and ``p`` to ``M``, ``u = u_1 + u_2`` and ``j_x = (1, 0, h_x)``,
-        ``j_y = (0, 1, h_y)``: ``g = (j_x . u, j_y . u)`` and
-        ``H_kl = sum_i (j_k . j_l - (u_i . j_k)(u_i . j_l)) / d_i + u_z h_kl``.
-        Also returns what the Jacobians need.
+        :func:`_path_derivatives` at ``xy (N, 2)``, points ``p (N, 3)``, as
+        arrays; also returns what the Jacobians need,
+        ``(M, S, hx, hy, u1, u2, d1, d2, u)`` (``u = u1 + u2``, ``(N, 3)`` each).
         """
         x, y = xy[:, 0], xy[:, 1]
-        c = np.sqrt(a * a + b * b)
-        S = np.sqrt(1.0 + (x * x + y * y) / (a * a))
-        hx, hy = b * x / (a * a * S), b * y / (a * a * S)
-        k = b / (a**4 * S**3)
-        hxx, hyy, hxy = b / (a * a * S) - k * x * x, b / (a * a * S) - k * y * y, -k * x * y
-        M = np.stack([x, y, -c + b * S], axis=-1)
-        e1, e2 = M - C, M - p
-        d1, d2 = np.linalg.norm(e1, axis=-1), np.linalg.norm(e2, axis=-1)
-        d1, d2 = np.where(d1 > 0, d1, 1.0), np.where(d2 > 0, d2, 1.0)
-        u1, u2 = e1 / d1[:, None], e2 / d2[:, None]
-        u = u1 + u2
-        g = np.stack([u[:, 0] + u[:, 2] * hx, u[:, 1] + u[:, 2] * hy], axis=-1)
-        jxx, jyy, jxy = 1.0 + hx * hx, 1.0 + hy * hy, hx * hy
-        a1x, a1y = u1[:, 0] + u1[:, 2] * hx, u1[:, 1] + u1[:, 2] * hy
-        a2x, a2y = u2[:, 0] + u2[:, 2] * hx, u2[:, 1] + u2[:, 2] * hy
+        (gx, gy, Hxx, Hxy, Hyy), (h, S, hx, hy, u1, u2, d1, d2) = _path_derivatives(x, y, a, b, C, p[:, 0],
+                                                                                   p[:, 1], p[:, 2])
         H = np.empty((len(x), 2, 2))
-        H[:, 0, 0] = (jxx - a1x * a1x) / d1 + (jxx - a2x * a2x) / d2 + u[:, 2] * hxx
-        H[:, 1, 1] = (jyy - a1y * a1y) / d1 + (jyy - a2y * a2y) / d2 + u[:, 2] * hyy
-        H[:, 0, 1] = H[:, 1, 0] = (jxy - a1x * a1y) / d1 + (jxy - a2x * a2y) / d2 + u[:, 2] * hxy
-        return g, H, (M, S, hx, hy, u1, u2, d1, d2, u)
+        H[:, 0, 0], H[:, 1, 1] = Hxx, Hyy
+        H[:, 0, 1] = H[:, 1, 0] = Hxy
+        u1, u2 = np.stack(u1, axis=-1), np.stack(u2, axis=-1)
+        M = np.stack([x, y, h], axis=-1)
+        return np.stack([gx, gy], axis=-1), H, (M, S, hx, hy, u1, u2, d1, d2, u1 + u2)
 
     @classmethod
     def mirror_points(cls, params, p_mirror):
@@ -145,25 +211,20 @@ class HyperbolicNonCentralModel(CameraModel):
         ok = (n > 0) & (den > 1e-12)
         lam = np.where(ok, a * a / np.where(ok, den, 1.0), 0.0)
         xy = lam[:, None] * w[:, :2]
+        x, y = xy[:, 0].copy(), xy[:, 1].copy()
+        px, py, pz = p[:, 0].copy(), p[:, 1].copy(), p[:, 2].copy()
         converged = np.zeros(len(p), dtype=bool)
-        active = ok.copy()
+        idx = np.flatnonzero(ok)
         for _ in range(_NEWTON_ITERS):
-            idx = np.flatnonzero(active)
             if len(idx) == 0:
                 break
-            g, H, _ = cls._stationarity(xy[idx], a, b, C, p[idx])
-            det = H[:, 0, 0] * H[:, 1, 1] - H[:, 0, 1] * H[:, 1, 0]
-            good = np.abs(det) > 1e-300
-            det = np.where(good, det, 1.0)
-            step = np.stack([(H[:, 1, 1] * g[:, 0] - H[:, 0, 1] * g[:, 1]) / det,
-                             (H[:, 0, 0] * g[:, 1] - H[:, 1, 0] * g[:, 0]) / det], axis=-1)
-            step = np.where(good[:, None], step, 0.0)
-            norm = np.linalg.norm(step, axis=-1)
-            step *= np.minimum(1.0, 0.5 * a / np.maximum(norm, 1e-300))[:, None]
-            xy[idx] -= step
+            step_x, step_y, norm = _newton_step(x[idx], y[idx], a, b, C, px[idx], py[idx], pz[idx])
+            x[idx] -= step_x
+            y[idx] -= step_y
             done = norm <= _NEWTON_TOL * a
             converged[idx[done]] = True
-            active[idx[done]] = False
+            idx = idx[~done]
+        xy = np.stack([x, y], axis=-1)
         M = cls._surface(xy, a, b)[0]
         return M, converged & ok & np.all(np.isfinite(M), axis=-1), (xy, C)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import MODELS
-from .base import CameraModel
+from .base import CalibrationExample, CameraModel, DomainExample
 
 _NEWTON_ITERS = 30
 _NEWTON_TOL = 1e-13  # on theta_d, radians
@@ -43,6 +43,16 @@ class KannalaBrandtModel(CameraModel):
 
     name = "kannala-brandt"
     param_names = ("fx", "fy", "cx", "cy", "k1", "k2", "k3", "k4")
+    examples = {
+        # small k, but theta_d turns back at 117.5 deg
+        "small-k": DomainExample((300.0, 301.0, 515.0, 380.0, 0.02, -0.01, 0.002, -0.0005), 112.0, 120.0),
+        "tiny-k": DomainExample((300.0, 301.0, 515.0, 380.0, 0.02, -0.003, 0.001, -0.0001), 165.0, 168.0),
+        "equidistant": DomainExample((320.0, 320.0, 511.5, 383.5, 0.0, 0.0, 0.0, 0.0), 179.0, None),
+        # theta_d' = 1 - 0.05 theta^4 vanishes at theta = 20^(1/4) rad (121.5 deg)
+        "fold": DomainExample((300.0, 300.0, 512.0, 384.0, 0.0, -0.01, 0.0, 0.0), 118.0, 124.0),
+    }
+    calibration_example = CalibrationExample((250.0, 251.0, 515.0, 380.0, 0.02, -0.003, 0.001, -0.0001), 115.0)
+    family = "kannala-brandt"
 
     @staticmethod
     def _theta_d(theta, k):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import MODELS
-from .base import CameraModel
+from .base import CalibrationExample, CameraModel, DomainExample
 
 # z_s + xi must exceed this: the projection centre is on the unit sphere's
 # axis at -xi, and rays through it do not reach the image plane.
@@ -57,6 +57,20 @@ class MeiModel(CameraModel):
 
     name = "mei"
     param_names = ("fx", "fy", "cx", "cy", "xi", "k1", "k2", "p1", "p2", "s")
+    examples = {
+        # xi 0.9, mild distortion: domain ends where z_s = -xi (154.2 deg)
+        "xi0.9-dist": DomainExample((280.0, 281.0, 515.0, 380.0, 0.9, -0.05, 0.01, 2e-4, -1e-4, 0.3), 145.0, 156.0),
+        # pure unified model
+        "ucm-xi0.94": DomainExample((280.0, 280.0, 511.5, 383.5, 0.94, 0.0, 0.0, 0.0, 0.0, 0.0), 150.0, 161.0),
+        # xi = 1: the whole sphere but the antipode of the axis
+        "xi1.0": DomainExample((250.0, 252.0, 512.0, 384.0, 1.0, 0.02, 0.001, 0.0, 0.0, 0.0), 170.0, None),
+        # xi > 1: domain z_s > -1/xi (123.6 deg)
+        "xi1.8": DomainExample((400.0, 400.0, 512.0, 384.0, 1.8, 0.0, 0.0, 0.0, 0.0, 0.0), 120.0, 126.0),
+        # strong barrel distortion: fold of the radial term at r2 = 1/(3*0.3) (theta ~ 92 deg)
+        "fold": DomainExample((280.0, 280.0, 512.0, 384.0, 1.0, -0.3, 0.0, 0.0, 0.0, 0.0), 85.0, 100.0),
+    }
+    calibration_example = CalibrationExample((280.0, 281.0, 515.0, 380.0, 0.9, -0.05, 0.01, 2e-4, -1e-4, 0.0), 115.0)
+    family = "ucm"  # fx fy cx cy xi are the unified model's
 
     @staticmethod
     def _radial_fold_r2(k1: float, k2: float) -> float:

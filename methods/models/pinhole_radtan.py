@@ -6,7 +6,7 @@ import numpy as np
 
 from . import MODELS
 from ._brown import pinhole_project, pinhole_unproject
-from .base import CameraModel
+from .base import CalibrationExample, CameraModel, DomainExample
 
 
 @MODELS.register("pinhole-radtan")
@@ -35,6 +35,13 @@ class PinholeRadtanModel(CameraModel):
     name = "pinhole-radtan"
     can_project_behind_camera = False
     param_names = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+    examples = {
+        "mild": DomainExample((500.0, 502.0, 515.0, 380.0, -0.1, 0.01, 1e-4, -2e-4, 0.001), 60.0, 90.5),
+        # 1 + 3 k1 r2 = 0 at r2 = 1/0.9: the fold is at 46.5 deg
+        "fold": DomainExample((500.0, 500.0, 512.0, 384.0, -0.3, 0.0, 0.0, 0.0, 0.0), 44.0, 48.0),
+    }
+    calibration_example = CalibrationExample((450.0, 452.0, 515.0, 380.0, -0.1, 0.01, 1e-4, -2e-4, 0.001), 30.0)
+    family = None  # a pinhole's f is not an omnidirectional rig's
 
     @staticmethod
     def _k(params):

@@ -6,7 +6,7 @@ import numpy as np
 
 from . import MODELS
 from ._brown import pinhole_project, pinhole_unproject
-from .base import CameraModel
+from .base import CalibrationExample, CameraModel, DomainExample
 
 
 @MODELS.register("pinhole-rational")
@@ -44,6 +44,13 @@ class PinholeRationalModel(CameraModel):
     name = "pinhole-rational"
     can_project_behind_camera = False
     param_names = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
+    examples = {
+        "mild": DomainExample((500.0, 500.0, 512.0, 384.0, 0.1, 0.01, 1e-4, 2e-4, 0.001, 0.3, 0.02, 0.002), 60.0, 90.5),
+        "barrel": DomainExample((400.0, 400.0, 512.0, 384.0, -0.2, 0.05, 0.0, 0.0, 0.0, 0.1, 0.0, 0.0), 70.0, 90.5),
+    }
+    calibration_example = CalibrationExample(
+        (450.0, 450.0, 515.0, 380.0, 0.1, 0.01, 1e-4, 2e-4, 0.001, 0.3, 0.02, 0.002), 30.0)
+    family = None  # a pinhole's f is not an omnidirectional rig's
     RIDGE_PX = 10.0
     _RADIAL = (9, 10, 11)
 

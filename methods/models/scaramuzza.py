@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import MODELS
-from .base import CameraModel
+from .base import CalibrationExample, CameraModel, DomainExample
 
 #: highest polynomial degree the parameter vector holds (a method fixes the higher terms at 0)
 MAX_DEGREE = 6
@@ -54,6 +54,14 @@ class ScaramuzzaModel(CameraModel):
 
     name = "scaramuzza"
     param_names = ("fx", "fy", "cx", "cy") + tuple(f"a{k}" for k in range(2, MAX_DEGREE + 1))
+    # kept to rho <~ 2.5 so that the generic finite-difference Jacobian check (step 1e-6) resolves a5, a6
+    examples = {
+        "narrow": DomainExample((500.0, 500.0, 512.0, 384.0, 0.1, 0.0, 0.0, 0.0, 0.0), 55.0, 58.0),
+        "fisheye": DomainExample((300.0, 301.0, 515.0, 380.0, -0.6, 0.02, -0.01, 0.001, -0.0002), 120.0, None),
+        "wide-fold": DomainExample((300.0, 300.0, 512.0, 384.0, -0.5, 0.0, 0.03, 0.0, 0.0), 108.0, 112.0),
+    }
+    calibration_example = CalibrationExample((300.0, 302.0, 515.0, 380.0, -0.3, 0.02, -0.01, 0.0, 0.0), 95.0)
+    family = None  # a polynomial's f is no rig's focal length
 
     # -- the polynomial --------------------------------------------------------------
     @staticmethod

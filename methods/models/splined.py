@@ -6,7 +6,7 @@ import numpy as np
 
 from . import MODELS
 from ._core import normalised, unit
-from .base import CameraModel
+from .base import CalibrationExample, CameraModel, DomainExample
 
 _NEWTON_ITERS = 30
 _NEWTON_TOL = 1e-12
@@ -234,3 +234,44 @@ class SplinedStereographicModel(CameraModel):
         """
         P = cls._prior_matrix()
         return P @ np.asarray(params, dtype=float), P.copy()
+
+
+def _axis_kept(params: np.ndarray) -> np.ndarray:
+    """``params`` with the correction shifted so that the optical axis lands on ``(cx, cy)``.
+
+    The B-spline weights sum to 1, so a constant added to every knot is a
+    shift of the whole image.
+    """
+    cls = SplinedStereographicModel
+    C = params[4:].reshape(cls.NY, cls.NX, 2)
+    q0, _ = cls.project(params, np.array([0.0, 0.0, 1.0]))
+    C = C - (q0 - params[2:4]) / params[:2]
+    return np.concatenate([params[:4], C.ravel()])
+
+
+def _random_correction(f: float = 250.0, amplitude: float = 0.03, seed: int = 0) -> tuple[float, ...]:
+    """A splined model with a random smooth-ish correction, axis on ``(cx, cy)`` (the generic tests)."""
+    cls = SplinedStereographicModel
+    C = amplitude * np.random.default_rng(seed).standard_normal((cls.NY, cls.NX, 2))
+    return tuple(_axis_kept(np.concatenate([[f, f + 1.0, 512.0, 384.0], C.ravel()])).tolist())
+
+
+def _smooth_correction(f: float = 250.0) -> tuple[float, ...]:
+    """A splined model whose correction is a smooth field (tens of pixels), axis on ``(cx, cy)``."""
+    ux, uy = np.meshgrid(*SplinedStereographicModel.knots())
+    r2 = ux**2 + uy**2
+    C = np.stack([0.03 * ux * r2 / (4 + r2) + 0.01 * uy**2 / (4 + r2),
+                  0.03 * uy * r2 / (4 + r2) + 0.01 * ux**2 / (4 + r2)], axis=-1)
+    return tuple(_axis_kept(np.concatenate([[f, f + 1.0, 512.0, 384.0], C.ravel()])).tolist())
+
+
+# declared after the class: the examples are made with its own projection
+SplinedStereographicModel.examples = {
+    # the knot grid covers |u_x|, |u_y| <= 2 tan(60 deg): every direction to 120 deg, none past the grid's
+    # corner at 135.5 deg
+    "random": DomainExample(_random_correction(), 119.0, 136.0),
+    "stereographic": DomainExample(_random_correction(amplitude=0.0), 119.0, 136.0),
+}
+# 14 views: knots without corners are set by the regulariser, the rest by the data
+SplinedStereographicModel.calibration_example = CalibrationExample(_smooth_correction(), 90.0, training_views=14)
+SplinedStereographicModel.family = None  # a generic model: its f is a stereographic core's, no rig's

@@ -6,7 +6,7 @@ import numpy as np
 
 from . import MODELS
 from ._core import chain, normalised, pixels, stack_rows, unit
-from .base import CameraModel
+from .base import CalibrationExample, CameraModel, DomainExample
 
 _EPS_DENOM = 1e-9
 
@@ -40,6 +40,15 @@ class UnifiedModel(CameraModel):
 
     name = "ucm"
     param_names = ("fx", "fy", "cx", "cy", "xi")
+    examples = {
+        # domain ends where z_s = -xi (160.1 deg)
+        "xi0.94": DomainExample((280.0, 281.0, 515.0, 380.0, 0.94), 150.0, 161.0),
+        # xi > 1: z_s > -1/xi (128.7 deg)
+        "xi1.6": DomainExample((400.0, 400.0, 512.0, 384.0, 1.6), 125.0, 130.0),
+        "pinhole": DomainExample((500.0, 500.0, 512.0, 384.0, 0.0), 85.0, 91.0),
+    }
+    calibration_example = CalibrationExample((280.0, 281.0, 515.0, 380.0, 0.94), 115.0)
+    family = "ucm"
 
     @staticmethod
     def _valid(xi, p, d, folds=True):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import MODELS
-from .base import CameraModel
+from .base import CalibrationExample, CameraModel, DomainExample
 
 _EPS_DENOM = 1e-9
 _NEWTON_ITERS = 60
@@ -54,6 +54,13 @@ class UCMTiltBrownModel(CameraModel):
 
     name = "ucm-tilt-brown"
     param_names = ("fx", "fy", "cx", "cy", "xi", "tilt_x", "tilt_y", "k1", "k2", "k3", "p1", "p2")
+    examples = {  # tilt 0: a tilt moves the axis off (cx, cy)
+        "ucm": DomainExample((280.0, 281.0, 515.0, 380.0, 0.94, 0, 0, 0, 0, 0, 0, 0), 150.0, 161.0),
+        "dist": DomainExample((280.0, 281.0, 515.0, 380.0, 0.9, 0, 0, -0.05, 0.01, 1e-4, 2e-4, -1e-4), 145.0, 156.0),
+        "xi1.8": DomainExample((400.0, 400.0, 512.0, 384.0, 1.8, 0, 0, 0, 0, 0, 0, 0), 120.0, 126.0),
+    }
+    calibration_example = CalibrationExample((280.0, 281.0, 515.0, 380.0, 0.94, 0, 0, 0, 0, 0, 0, 0), 115.0)
+    family = "ucm"  # fx fy cx cy xi are the unified model's
 
     @staticmethod
     def radial_fold_r2(k1, k2, k3) -> float:

@@ -14,7 +14,8 @@ from .base import Rig
 RIGS: Registry[type[Rig]] = Registry("rig kind")
 
 from . import (  # noqa: E402,F401  (registration)
-    dual_fisheye, ellipsoidal, fisheye, hypercatadioptric, lens_prescription, parabolic_spherical, paracatadioptric,
+    conical, dual_fisheye, ellipsoidal, fisheye, hypercatadioptric, lens_prescription, parabolic_spherical,
+    paracatadioptric, spherical,
 )
 
 

@@ -8,26 +8,34 @@ inside the Mitsuba sensor. ``project`` is the exact inverse (closed form for
 central rigs, a solve of the reflection law for non-central ones); tests
 check ``project(trace(q)) == q``.
 
-How to add a rig kind:
+How to add a rig kind (every file you touch is named):
 
-1. Create ``renderers/rigs/<kind>.py`` with one :class:`Rig` subclass.
+1. Create ``renderers/rigs/<kind>.py`` with one :class:`Rig` subclass. A
+   camera looking at one mirror of revolution subclasses
+   :class:`~omnibench.renderers.rigs.mirror.MirrorRig` instead and gives only
+   its surface (that module's checklist; ``spherical.py`` and ``conical.py``
+   are short examples); ``rigs/pixel_solve.py`` inverts any other trace.
 2. Set ``kind``, ``description`` (one line) and ``fields`` (a nested dict of
    :class:`~omnibench.spec.Field`, sub-tables as nested dicts; defaults and
    units documented per field).
-3. Define the rig frame in the module docstring; implement
-   ``trace_components``, ``project``, ``central`` and ``equivalent``; give
+3. Define the rig frame in the module docstring and set ``frame`` (a key of
+   :data:`FRAMES`); where the frame's default :attr:`Rig.blind_point` is
+   seen by the rig, override it with a point it cannot see. Implement
+   ``trace_components``, ``project``, ``central`` and ``equivalent`` (and
+   ``priors`` where a user knows something, e.g. the mirror's shape); give
    ``examples`` (named specs; include the hard cases, e.g. misaligned).
-   A non-central ``project`` solves its law: ``rigs/fermat.py`` for one
-   mirror given as a height field, ``rigs/pixel_solve.py`` for any trace.
-4. Register it with ``@RIGS.register(kind)`` and import the module in
-   ``renderers/rigs/__init__.py``; ``tests/test_rigs.py`` then covers it.
-
-Optional hooks: ``up`` (the rig frame's upward direction, for the background
-room); ``view_regions(step)`` (several image regions, one per lens, that the
-pose sampler fills in turn: ``dual-fisheye``); ``parts`` and
-``stock_sensor(mi, scale)`` for ``mirror = "mesh"``
-(:mod:`omnibench.renderers.mirror_mesh`: the mirror as scene geometry seen
-by a stock Mitsuba camera; ``parts`` is None in analytic mode).
+4. Register it with ``@RIGS.register(kind)`` and add the module to the
+   import list in ``renderers/rigs/__init__.py``. The registry-parametrised
+   tests then cover every example: ``tests/test_rigs.py`` (round trip,
+   field of view, blind point, field errors), ``tests/test_render.py``
+   (Dr.Jit against NumPy) and, for mirror rigs, the reflection law.
+5. Write the kind's oracle test (its geometry checked independently of its
+   own code) in ``tests/test_rig_zoo.py``; for a render-vs-truth test add a
+   case to ``ZOO_CASES`` in ``tests/test_render.py`` (a mirror rig with a
+   ``misaligned-mesh`` example is in ``tests/test_mesh.py`` already).
+6. Add a rig file ``bench/rigs/<name>.toml`` (a ``[rig]`` table) and list it
+   in ``bench/suites/zoo.toml`` (the zoo runs every rig file); leave
+   ``quick.toml`` and ``paper.toml`` alone unless their baselines are re-recorded.
 """
 
 from __future__ import annotations
@@ -41,8 +49,19 @@ from omnibench.spec import fill_spec
 from ..ops import NP
 
 
+#: the rig frames a rig kind may declare (its module docstring says where the origin is)
+FRAMES = {
+    "camera": "the camera frame: x right, y down, z forward along the optical axis (OpenCV); origin at the "
+              "centre of projection or entrance pupil",
+    "mirror": "a mirror frame: z along the mirror axis, from the camera towards the mirror; origin at the "
+              "mirror's focus, centre or apex",
+}
+
+
 class Rig:
     kind: ClassVar[str] = ""
+    #: the rig frame's kind, a key of :data:`FRAMES` (the module docstring defines the frame itself)
+    frame: ClassVar[str] = "camera"
     description: ClassVar[str] = ""
     fields: ClassVar[dict] = {}
     #: named example specs (tests run every one; at least one per kind)
@@ -136,6 +155,12 @@ class Rig:
     def to_dict(self) -> dict:
         """The rig table with defaults filled (as recorded in ``dataset.json``)."""
         return {"kind": self.kind, **self.spec}
+
+    @property
+    def blind_point(self) -> np.ndarray:
+        """A rig-frame point ``(3,)`` the rig cannot see: by default, 1 m straight behind the lens (camera
+        frame) or above the mirror, behind it (mirror frame). Rigs that see there override it."""
+        return np.array([0.0, 0.0, -1.0]) if self.frame == "camera" else np.array([0.0, 0.0, 1.0])
 
     def valid_region(self, step: int = 8) -> np.ndarray:
         """Pixel grid ``(M, 2)`` (every ``step`` px) whose pixels see a ray."""

@@ -34,36 +34,24 @@ import math
 
 import numpy as np
 
-from omnibench.conventions import normalize, rotvec_to_matrix
+from omnibench.conventions import normalize
 from omnibench.errors import ConfigError
 from omnibench.spec import Field
 
 from . import RIGS
-from .base import Rig
-from .fermat import newton_stationary
+from .mirror import MirrorRig, camera_fields, misalignment_fields
 
 
 @RIGS.register("ellipsoidal")
-class EllipsoidalRig(Rig):
+class EllipsoidalRig(MirrorRig):
     kind = "ellipsoidal"
-    up = (0.0, 0.0, 1.0)  # the mirror on top
     description = "perspective camera + concave ellipsoidal mirror; central (ucm) when aligned"
     fields = {
         "a": Field(0.02, "ellipsoid semi-axis a (radial, mirror frame x-y)", "m"),
         "b": Field(0.03, "ellipsoid semi-axis b (along the mirror axis; b > a)", "m"),
         "rim_radius": Field(0.018, "radius of the mirror's rim (< a)", "m"),
-        "camera": {
-            "width": Field(1024, "image width", "px", minimum=1),
-            "height": Field(768, "image height", "px", minimum=1),
-            "fx": Field(700.0, "focal length along u", "px", minimum=0.0, exclusive=True),
-            "fy": Field(700.0, "focal length along v", "px", minimum=0.0, exclusive=True),
-            "cx": Field(511.5, "principal point u (OpenCV pixel centres)", "px"),
-            "cy": Field(383.5, "principal point v", "px"),
-        },
-        "misalignment": {
-            "rotation": Field([0.0, 0.0, 0.0], "camera rotation from its ideal pose (rotation vector)", "rad"),
-            "translation": Field([0.0, 0.0, 0.0], "camera centre offset from the lower focus, ideal camera frame", "m"),
-        },
+        "camera": camera_fields(fx=700.0),
+        "misalignment": misalignment_fields("camera centre offset from the lower focus, ideal camera frame"),
     }
 
     examples = {
@@ -77,19 +65,9 @@ class EllipsoidalRig(Rig):
         if min(self.a, self.b, self.rim) <= 0 or self.b <= self.a or self.rim >= self.a:
             raise ConfigError("ellipsoidal: need 0 < rim_radius < a < b")
         self.c = math.sqrt(self.b**2 - self.a**2)
-        cam = s["camera"]
-        self.fx, self.fy, self.cx, self.cy = cam["fx"], cam["fy"], cam["cx"], cam["cy"]
-        self.R = rotvec_to_matrix(s["misalignment"]["rotation"])  # R_mirror_cam
-        self.C = np.array(s["misalignment"]["translation"]) + np.array([0.0, 0.0, -2.0 * self.c])
-        self._R = [[float(x) for x in row] for row in self.R]
-        self._C = [float(x) for x in self.C]
+        self.place_camera([0.0, 0.0, -2.0 * self.c])  # the lower focus
         if self.C[0] ** 2 / self.a**2 + self.C[1] ** 2 / self.a**2 + (self.C[2] + self.c) ** 2 / self.b**2 >= 1:
             raise ConfigError("ellipsoidal: the camera centre must be inside the ellipsoid")
-
-    @property
-    def central(self) -> bool:
-        m = self.spec["misalignment"]
-        return not any(m["rotation"]) and not any(m["translation"])
 
     def equivalent(self) -> dict | None:
         if not self.central:
@@ -102,81 +80,39 @@ class EllipsoidalRig(Rig):
     def priors(self) -> dict:
         return {"mirror_shape": {"kind": "ellipsoid", "a": self.a, "b": self.b, "rim_radius": self.rim}}
 
-    # -- pixel -> ray (shared by NumPy ground truth and the Dr.Jit sensor) ----------
-    def trace_components(self, ops, u, v):
-        a2, b2, c = self.a**2, self.b**2, self.c
-        R, C = self._R, self._C
-        xc, yc = (u - self.cx) / self.fx, (v - self.cy) / self.fy
-        dx = R[0][0] * xc + R[0][1] * yc + R[0][2]
-        dy = R[1][0] * xc + R[1][1] * yc + R[1][2]
-        dz = R[2][0] * xc + R[2][1] * yc + R[2][2]
-        n = ops.sqrt(dx * dx + dy * dy + dz * dz)
-        dx, dy, dz = dx / n, dy / n, dz / n
-        # from inside the ellipsoid (Cq < 0) the ray leaves it at the positive root
-        ez = C[2] + c
-        A = (dx * dx + dy * dy) / a2 + dz * dz / b2
-        B = 2.0 * ((C[0] * dx + C[1] * dy) / a2 + ez * dz / b2)
-        Cq = (C[0] ** 2 + C[1] ** 2) / a2 + ez * ez / b2 - 1.0
-        disc = B * B - 4.0 * A * Cq
-        sq = ops.sqrt(ops.maximum(disc, 0.0))
-        qq = -0.5 * (B + ops.select(B >= 0.0, sq, -sq))
-        t = ops.maximum(qq / A, Cq / ops.select(ops.abs(qq) > 1e-30, qq, -1e-30))
-        px, py, pz = C[0] + t * dx, C[1] + t * dy, C[2] + t * dz
-        valid = (px * px + py * py <= self.rim**2) & (pz + c >= 0.0)
-        nx, ny, nz = px / a2, py / a2, (pz + c) / b2
-        nn = ops.sqrt(nx * nx + ny * ny + nz * nz)
-        nx, ny, nz = nx / nn, ny / nn, nz / nn
-        dn = dx * nx + dy * ny + dz * nz
-        return (px, py, pz), (dx - 2.0 * dn * nx, dy - 2.0 * dn * ny, dz - 2.0 * dn * nz), valid
-
-    # -- point -> pixel: the reflection law ----------------------------------------
+    # -- the mirror: (x^2 + y^2) / a^2 + (z + c)^2 / b^2 = 1, z >= -c ------------------------------
     def mirror_height(self, r2):
         return -self.c + self.b * np.sqrt(np.maximum(1.0 - r2 / self.a**2, 0.0))
 
-    def _surface(self, xy):
+    def ray_quadratic(self, o, d):
+        # from inside the ellipsoid (C < 0) a ray leaves it at its one positive root
+        a2, b2 = self.a**2, self.b**2
+        ez = o[2] + self.c
+        A = (d[0] * d[0] + d[1] * d[1]) / a2 + d[2] * d[2] / b2
+        B = 2.0 * ((o[0] * d[0] + o[1] * d[1]) / a2 + ez * d[2] / b2)
+        C = (o[0] ** 2 + o[1] ** 2) / a2 + ez * ez / b2 - 1.0
+        return A, B, C
+
+    def on_mirror(self, ops, p):
+        return p[2] + self.c >= 0.0  # the upper cap
+
+    def normal(self, ops, p):
+        # inward, towards the foci (the camera is inside)
+        nx, ny, nz = p[0] / self.a**2, p[1] / self.a**2, (p[2] + self.c) / self.b**2
+        nn = ops.sqrt(nx * nx + ny * ny + nz * nz)
+        return -nx / nn, -ny / nn, -nz / nn
+
+    def surface(self, xy):
         s = np.sqrt(np.maximum(1.0 - (xy[..., 0] ** 2 + xy[..., 1] ** 2) / self.a**2, 1e-300))
         M = np.concatenate([xy, (-self.c + self.b * s)[..., None]], axis=-1)
         return M, -self.b * xy[..., 0] / (self.a**2 * s), -self.b * xy[..., 1] / (self.a**2 * s)
 
-    def _path_gradient(self, xy, p):
-        M, zx, zy = self._surface(xy)
-        e = normalize(M - self.C) + normalize(M - p)
-        return np.stack([e[..., 0] + e[..., 2] * zx, e[..., 1] + e[..., 2] * zy], axis=-1)
-
-    def mirror_points(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Mirror points ``(N, 3)`` reflecting ``p (N, 3)`` into the camera centre, and a convergence mask.
-
-        Newton on the path gradient, started at the central solution: the mirror
-        point opposite ``p`` through F1, ``|M| = (a^2 / b) / (1 + (c / b) u_z)``.
-        """
-        p = np.asarray(p, dtype=float).reshape(-1, 3)
+    def central_start(self, p):
+        """The mirror point opposite ``p`` through F1, ``|M| = (a^2 / b) / (1 + (c / b) u_z)`` (exact when aligned)."""
         u = -normalize(p)
         lam = (self.a**2 / self.b) / (1.0 + (self.c / self.b) * u[:, 2])
         xy0 = (lam[:, None] * u)[:, :2]
-        xy0 *= np.minimum(1.0, 0.999 * self.a / np.maximum(np.linalg.norm(xy0, axis=-1), 1e-300))[:, None]
-        xy, converged = newton_stationary(lambda xy: self._path_gradient(xy, p), xy0, max_step=0.1 * self.a)
-        M, _, _ = self._surface(xy)
-        return M, converged & np.all(np.isfinite(M), axis=-1) & (np.hypot(xy[:, 0], xy[:, 1]) < self.a)
+        return xy0 * np.minimum(1.0, 0.999 * self.a / np.maximum(np.linalg.norm(xy0, axis=-1), 1e-300))[:, None]
 
-    def mirror_normal(self, M: np.ndarray) -> np.ndarray:
-        """Outward unit normals ``(N, 3)`` at mirror points ``M (N, 3)`` (away from the foci)."""
-        return normalize(np.stack([M[..., 0] / self.a**2, M[..., 1] / self.a**2, (M[..., 2] + self.c) / self.b**2], -1))
-
-    def project(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        p = np.asarray(p, dtype=float)
-        shape = p.shape[:-1]
-        p = p.reshape(-1, 3)
-        with np.errstate(all="ignore"):
-            M, ok = self.mirror_points(p)
-            n = self.mirror_normal(M)
-            p_cam = (M - self.C) @ self.R
-            z = p_cam[:, 2]
-            q = np.stack([self.fx * p_cam[:, 0] / z + self.cx, self.fy * p_cam[:, 1] / z + self.cy], -1)
-            valid = (
-                ok
-                & (z > 0)
-                & (M[:, 0] ** 2 + M[:, 1] ** 2 <= self.rim**2)
-                & (np.einsum("ij,ij->i", p - M, n) < 0)  # the point is on the mirror's inner side
-                & self.in_image(q)
-            )
-        return q.reshape(shape + (2,)), valid.reshape(shape)
+    def newton_steps(self):
+        return 0.1 * self.a, None

@@ -48,11 +48,9 @@ from omnibench.conventions import matrix_to_rotvec, normalize, rotvec_to_matrix
 from omnibench.errors import ConfigError
 from omnibench.spec import Field
 
-from ..ops import NP
+from ..mirror_mesh import MIRROR_FIELD, mesh_fields
 from . import RIGS
-from .base import Rig
-from ..mirror_mesh import MIRROR_FIELD, MITSUBA_FROM_CAMERA, MirrorParts, mesh_fields
-from .fermat import newton_stationary
+from .mirror import MirrorRig, camera_fields, misalignment_fields
 
 _BODY_FRONT_M = -0.002  # the camera body's front face, this far behind the centre of projection
 #: radiance of the paper ring and of its marks (the board's white is 0.9)
@@ -107,26 +105,15 @@ def jeng_tsai_2008() -> dict:
 
 
 @RIGS.register("hypercatadioptric")
-class HypercatadioptricRig(Rig):
+class HypercatadioptricRig(MirrorRig):
     kind = "hypercatadioptric"
-    up = (0.0, 0.0, 1.0)  # the mirror on top
     description = "perspective camera + convex hyperbolic mirror; central when aligned, misalignment makes it non-central"
     fields = {
         "a": Field(0.02, "hyperbola semi-axis a (mirror frame x-y)", "m"),
         "b": Field(0.02, "hyperbola semi-axis b (mirror axis)", "m"),
         "rim_radius": Field(0.03, "radius of the mirror's rim", "m"),
-        "camera": {
-            "width": Field(1024, "image width", "px", minimum=1),
-            "height": Field(768, "image height", "px", minimum=1),
-            "fx": Field(780.0, "focal length along u", "px", minimum=0.0, exclusive=True),
-            "fy": Field(780.0, "focal length along v", "px", minimum=0.0, exclusive=True),
-            "cx": Field(511.5, "principal point u (OpenCV pixel centres)", "px"),
-            "cy": Field(383.5, "principal point v", "px"),
-        },
-        "misalignment": {
-            "rotation": Field([0.0, 0.0, 0.0], "camera rotation from its ideal pose (rotation vector)", "rad"),
-            "translation": Field([0.0, 0.0, 0.0], "camera centre offset from the outer focus, ideal camera frame", "m"),
-        },
+        "camera": camera_fields(fx=780.0),
+        "misalignment": misalignment_fields("camera centre offset from the outer focus, ideal camera frame"),
         "mirror": MIRROR_FIELD,
         "mesh": mesh_fields("radius of the camera body around the optical axis (0: half the rim radius)"),
         "ring": RING_FIELDS,
@@ -147,40 +134,10 @@ class HypercatadioptricRig(Rig):
         if min(self.a, self.b, self.rim) <= 0:
             raise ConfigError("hypercatadioptric: a, b and rim_radius must be positive")
         self.c = math.sqrt(self.a**2 + self.b**2)
-        cam = s["camera"]
-        self.fx, self.fy, self.cx, self.cy = cam["fx"], cam["fy"], cam["cx"], cam["cy"]
-        self.R = rotvec_to_matrix(s["misalignment"]["rotation"])  # R_mirror_cam
-        self.C = np.array(s["misalignment"]["translation"]) + np.array([0.0, 0.0, -2.0 * self.c])
-        # plain floats for the shared equations: NumPy scalars would not mix with Dr.Jit arrays
-        self._R = [[float(x) for x in row] for row in self.R]
-        self._C = [float(x) for x in self.C]
+        self.place_camera([0.0, 0.0, -2.0 * self.c])  # the outer focus
         if self._mirror_height(0.0) <= self.C[2] or self._inside(self.C):
             raise ConfigError("hypercatadioptric: the camera centre is inside or above the mirror")
-        self.parts = None
-        if s["mirror"] == "mesh":
-            if self.fx != self.fy:
-                raise ConfigError("hypercatadioptric: mirror = 'mesh' needs square pixels (fx == fy): "
-                                  "Mitsuba's perspective sensor has one focal length", "fx")
-            self.parts = MirrorParts(self, s["mesh"], self.C, _BODY_FRONT_M, s["mesh"]["body_radius"] or 0.5 * self.rim)
-
-    def stock_sensor(self, mi, scale: float = 1.0) -> dict:
-        """Mitsuba's ``perspective`` sensor at the camera's pose, with the rig's intrinsics (mesh mode).
-
-        ``scale``: scene units per metre (the pose's translation scales; the sensor takes no scale).
-        """
-        w, h = self.width, self.height
-        T = self.parts.T_rig_cam @ MITSUBA_FROM_CAMERA
-        T[:3, 3] *= scale
-        return {"type": "perspective", "fov_axis": "x", "fov": math.degrees(2 * math.atan(0.5 * w / self.fx)),
-                # Mitsuba's principal point is at OpenCV pixel W/2 - 0.5 and moves by -offset * W
-                "principal_point_offset_x": (0.5 * w - 0.5 - self.cx) / w,
-                "principal_point_offset_y": (0.5 * h - 0.5 - self.cy) / h,
-                "near_clip": 1e-3 * scale, "to_world": mi.ScalarTransform4f(T)}
-
-    @property
-    def central(self) -> bool:
-        m = self.spec["misalignment"]
-        return not any(m["rotation"]) and not any(m["translation"])
+        self.build_parts(_BODY_FRONT_M, s["mesh"]["body_radius"] or 0.5 * self.rim)
 
     def equivalent(self) -> dict | None:
         if not self.central:
@@ -294,11 +251,7 @@ class HypercatadioptricRig(Rig):
         out[seen] = np.where(mark[seen], RING_RADIANCE["mark"], RING_RADIANCE["paper"])
         return out
 
-    # -- the mirror ----------------------------------------------------------------
-    def mirror_point(self, xy: np.ndarray) -> np.ndarray:
-        """Mirror points ``(N, 3)`` above ``xy (N, 2)``."""
-        return self._surface(np.asarray(xy, dtype=float))[0]
-
+    # -- the mirror: (z + c)^2 / b^2 - (x^2 + y^2) / a^2 = 1, its upper sheet -------------------
     def _mirror_height(self, r2):
         return -self.c + self.b * np.sqrt(1.0 + r2 / self.a**2)
 
@@ -306,45 +259,24 @@ class HypercatadioptricRig(Rig):
         """True when ``p`` is on the concave (focus) side of the mirror sheet."""
         return bool(p[2] > self._mirror_height(p[0] ** 2 + p[1] ** 2))
 
-    # -- pixel -> ray (shared by NumPy ground truth and the Dr.Jit sensor) ----------
-    def trace_components(self, ops, u, v):
+    def ray_quadratic(self, o, d):
         a2, b2, c = self.a**2, self.b**2, self.c
-        R, C = self._R, self._C
-        xc = (u - self.cx) / self.fx
-        yc = (v - self.cy) / self.fy
-        dx = R[0][0] * xc + R[0][1] * yc + R[0][2]
-        dy = R[1][0] * xc + R[1][1] * yc + R[1][2]
-        dz = R[2][0] * xc + R[2][1] * yc + R[2][2]
-        n = ops.sqrt(dx * dx + dy * dy + dz * dz)
-        dx, dy, dz = dx / n, dy / n, dz / n
-        # camera ray C + t d against (z + c)^2 / b^2 - (x^2 + y^2) / a^2 = 1
-        ez = C[2] + c
-        A = dz * dz / b2 - (dx * dx + dy * dy) / a2
-        B = 2.0 * (ez * dz / b2 - (C[0] * dx + C[1] * dy) / a2)
-        Cq = ez * ez / b2 - (C[0] ** 2 + C[1] ** 2) / a2 - 1.0
-        disc = B * B - 4.0 * A * Cq
-        sq = ops.sqrt(ops.maximum(disc, 0.0))
-        qq = -0.5 * (B + ops.select(B >= 0.0, sq, -sq))  # stable roots: qq/A and Cq/qq
-        big = 1e30
-        t1 = ops.select(ops.abs(A) > 1e-30, qq / ops.select(ops.abs(A) > 1e-30, A, 1.0), big)
-        t2 = ops.select(ops.abs(qq) > 1e-30, Cq / ops.select(ops.abs(qq) > 1e-30, qq, 1.0), big)
-        ok1 = (t1 > 0.0) & (t1 < big) & (C[2] + t1 * dz + c > 0.0)
-        ok2 = (t2 > 0.0) & (t2 < big) & (C[2] + t2 * dz + c > 0.0)
-        t = ops.select(ok1 & ok2, ops.minimum(t1, t2), ops.select(ok1, t1, t2))
-        px, py, pz = C[0] + t * dx, C[1] + t * dy, C[2] + t * dz
-        valid = (disc >= 0.0) & (ok1 | ok2) & (px * px + py * py <= self.rim**2)
-        # outward normal (away from the inner focus), then the law of reflection
-        nx, ny, nz = -px / a2, -py / a2, (pz + c) / b2
-        nn = ops.sqrt(nx * nx + ny * ny + nz * nz)
-        nx, ny, nz = -nx / nn, -ny / nn, -nz / nn
-        dn = dx * nx + dy * ny + dz * nz
-        rx, ry, rz = dx - 2.0 * dn * nx, dy - 2.0 * dn * ny, dz - 2.0 * dn * nz
-        if self.parts is not None:  # the reflection of the camera's own body hides what lies behind it
-            valid = valid & ~self.parts.blocks(ops, (px, py, pz), (rx, ry, rz))
-        return (px, py, pz), (rx, ry, rz), valid
+        ez = o[2] + c
+        A = d[2] * d[2] / b2 - (d[0] * d[0] + d[1] * d[1]) / a2
+        B = 2.0 * (ez * d[2] / b2 - (o[0] * d[0] + o[1] * d[1]) / a2)
+        C = ez * ez / b2 - (o[0] ** 2 + o[1] ** 2) / a2 - 1.0
+        return A, B, C
 
-    # -- point -> pixel: the reflection law ----------------------------------------
-    def _surface(self, xy):
+    def on_mirror(self, ops, p):
+        return p[2] + self.c > 0.0  # the upper sheet
+
+    def normal(self, ops, p):
+        # outward, away from the inner focus (towards the camera)
+        nx, ny, nz = p[0] / self.a**2, p[1] / self.a**2, -(p[2] + self.c) / self.b**2
+        nn = ops.sqrt(nx * nx + ny * ny + nz * nz)
+        return nx / nn, ny / nn, nz / nn
+
+    def surface(self, xy):
         r2 = xy[..., 0] ** 2 + xy[..., 1] ** 2
         s = np.sqrt(1.0 + r2 / self.a**2)
         z = -self.c + self.b * s
@@ -353,53 +285,12 @@ class HypercatadioptricRig(Rig):
         M = np.concatenate([xy, z[..., None]], axis=-1)
         return M, dz_dx, dz_dy
 
-    def _path_gradient(self, xy, p):
-        """Gradient over the mirror point's (x, y) of |M - C| + |M - p|."""
-        M, zx, zy = self._surface(xy)
-        e = normalize(M - self.C) + normalize(M - p)
-        return np.stack([e[..., 0] + e[..., 2] * zx, e[..., 1] + e[..., 2] * zy], axis=-1)
-
-    def mirror_points(self, p: np.ndarray, iterations: int = 40) -> tuple[np.ndarray, np.ndarray]:
-        """The mirror points ``(N, 3)`` reflecting points ``p (N, 3)`` into the camera centre.
-
-        Newton on the gradient of the optical path length (Fermat), started at
-        the central solution (where the line from the inner focus to ``p``
-        meets the mirror; exact when aligned). Returns the points and a
-        convergence mask.
-        """
-        p = np.asarray(p, dtype=float).reshape(-1, 3)
+    def central_start(self, p):
+        """Where the line from the inner focus to ``p`` meets the mirror (exact when aligned)."""
         w = normalize(p)
         denom = self.b - self.c * w[:, 2]
         lam = np.where(denom > 1e-12, self.a**2 / np.where(denom > 1e-12, denom, 1.0), 0.0)
-        xy0 = (lam[:, None] * w)[:, :2]
-        xy, converged = newton_stationary(lambda xy: self._path_gradient(xy, p), xy0,
-                                          max_step=0.5 * self.a, iterations=iterations, h=1e-7 * self.a)
-        M, _, _ = self._surface(xy)
-        return M, converged & np.all(np.isfinite(M), axis=-1)
+        return (lam[:, None] * w)[:, :2]
 
-    def mirror_normal(self, M: np.ndarray) -> np.ndarray:
-        """Outward unit normals ``(N, 3)`` at mirror points ``M (N, 3)``."""
-        n = np.stack([M[..., 0] / self.a**2, M[..., 1] / self.a**2, -(M[..., 2] + self.c) / self.b**2], -1)
-        return normalize(n)
-
-    def project(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        p = np.asarray(p, dtype=float)
-        shape = p.shape[:-1]
-        p = p.reshape(-1, 3)
-        with np.errstate(all="ignore"):
-            M, ok = self.mirror_points(p)
-            n = self.mirror_normal(M)
-            p_cam = (M - self.C) @ self.R  # R^T (M - C), row vectors
-            z = p_cam[:, 2]
-            q = np.stack([self.fx * p_cam[:, 0] / z + self.cx, self.fy * p_cam[:, 1] / z + self.cy], -1)
-            valid = (
-                ok
-                & (z > 0)
-                & (M[:, 0] ** 2 + M[:, 1] ** 2 <= self.rim**2)
-                & (np.einsum("ij,ij->i", p - M, n) > 0)  # the point is in front of the mirror
-                & (np.einsum("ij,ij->i", self.C - M, n) > 0)  # the camera sees the outer side
-                & self.in_image(q)
-            )
-            if self.parts is not None:
-                valid &= ~self.parts.blocks(NP, tuple(M.T), tuple(normalize(p - M).T))
-        return q.reshape(shape + (2,)), valid.reshape(shape)
+    def newton_steps(self):
+        return 0.5 * self.a, 1e-7 * self.a

@@ -46,17 +46,15 @@ from omnibench.errors import ConfigError
 from omnibench.spec import Field
 
 from . import RIGS
-from .base import Rig
 from ..mirror_mesh import MIRROR_FIELD, MITSUBA_FROM_CAMERA, MirrorParts, mesh_fields
-from ..ops import NP
-from .fermat import newton_stationary
+from .mirror import MirrorRig, misalignment_fields
 
 
 @RIGS.register("paracatadioptric")
-class ParacatadioptricRig(Rig):
+class ParacatadioptricRig(MirrorRig):
     kind = "paracatadioptric"
-    up = (0.0, 0.0, 1.0)  # the mirror on top
     description = "orthographic camera + convex parabolic mirror; central (ucm xi = 1) when aligned"
+    T_MIN = -1e30  # the camera is at infinity: the first mirror hit along the whole line is taken
     fields = {
         "h": Field(0.02, "paraboloid semi-latus rectum: mirror radius at the focus height", "m"),
         "rim_radius": Field(0.03, "radius of the mirror's rim", "m"),
@@ -68,10 +66,7 @@ class ParacatadioptricRig(Rig):
             "cx": Field(511.5, "pixel of the camera's optical axis, u (OpenCV pixel centres)", "px"),
             "cy": Field(383.5, "pixel of the camera's optical axis, v", "px"),
         },
-        "misalignment": {
-            "rotation": Field([0.0, 0.0, 0.0], "camera rotation from its ideal pose (rotation vector)", "rad"),
-            "translation": Field([0.0, 0.0, 0.0], "camera offset from its ideal pose, mirror frame", "m"),
-        },
+        "misalignment": misalignment_fields("camera offset from its ideal pose, mirror frame"),
         "mirror": MIRROR_FIELD,
         "mesh": mesh_fields("radius of the telecentric lens's front (0: 1.2 rim radii)", {
             "standoff": Field(0.06, "distance of the orthographic image plane behind the camera frame's origin "
@@ -92,19 +87,9 @@ class ParacatadioptricRig(Rig):
         self.h, self.rim = s["h"], s["rim_radius"]
         if min(self.h, self.rim) <= 0:
             raise ConfigError("paracatadioptric: h and rim_radius must be positive")
-        cam = s["camera"]
-        self.sx, self.sy, self.cx, self.cy = cam["scale_x"], cam["scale_y"], cam["cx"], cam["cy"]
-        if min(self.sx, self.sy) <= 0:
-            raise ConfigError("paracatadioptric: scale_x and scale_y must be positive")
-        self.R = rotvec_to_matrix(s["misalignment"]["rotation"])  # R_mirror_cam
-        self.t = np.array(s["misalignment"]["translation"], dtype=float)
-        self.d_cam = self.R[:, 2]  # the camera's viewing direction in the mirror frame
+        self.place_camera()
         if self.d_cam[2] < 0.5:
             raise ConfigError("paracatadioptric: the camera must look at the mirror (tilt below 60 degrees)")
-        # plain floats for the shared equations: NumPy scalars would not mix with Dr.Jit arrays
-        self._R = [[float(x) for x in row] for row in self.R]
-        self._t = [float(x) for x in self.t]
-        self.parts = None
         if s["mirror"] == "mesh":
             standoff = s["mesh"]["standoff"]
             phi = np.linspace(0, 2 * np.pi, 64, endpoint=False)
@@ -114,7 +99,41 @@ class ParacatadioptricRig(Rig):
                 raise ConfigError("paracatadioptric: mesh.standoff puts the orthographic camera's image plane "
                                   f"inside the mirror (it must exceed {2e-3 - z_cam.min():.4f} m)", "standoff")
             self.parts = MirrorParts(self, s["mesh"], self.t, -standoff - 1e-3,
-                                     s["mesh"]["body_radius"] or 1.2 * self.rim, viewpoint=self.t - 1e3 * self.d_cam)
+                                     s["mesh"]["body_radius"] or 1.2 * self.rim, viewpoint=self.eye)
+
+    # -- the orthographic camera (in place of the base's perspective one) --------------------------
+    def place_camera(self) -> None:
+        """Scales from ``[camera]``; the pose ``R`` (``R_mirror_cam``), ``t`` from ``[misalignment]``."""
+        s, cam = self.spec, self.spec["camera"]
+        self.sx, self.sy, self.cx, self.cy = cam["scale_x"], cam["scale_y"], cam["cx"], cam["cy"]
+        if min(self.sx, self.sy) <= 0:
+            raise ConfigError("paracatadioptric: scale_x and scale_y must be positive")
+        self.R = rotvec_to_matrix(s["misalignment"]["rotation"])  # R_mirror_cam
+        self.t = np.array(s["misalignment"]["translation"], dtype=float)
+        self.d_cam = self.R[:, 2]  # the camera's viewing direction in the mirror frame
+        # plain floats for the shared equations: NumPy scalars would not mix with Dr.Jit arrays
+        self._R = [[float(x) for x in row] for row in self.R]
+        self._t = [float(x) for x in self.t]
+        self.parts = None
+
+    @property
+    def eye(self) -> np.ndarray:
+        """Where the camera sees from: far back along its axis (it is at infinity)."""
+        return self.t - 1e3 * self.d_cam
+
+    def camera_rays(self, ops, u, v):
+        R, t = self._R, self._t
+        xc, yc = (u - self.cx) / self.sx, (v - self.cy) / self.sy
+        o = tuple(R[k][0] * xc + R[k][1] * yc + t[k] for k in range(3))
+        return o, (R[0][2], R[1][2], R[2][2])
+
+    def camera_pixels(self, M):
+        p_cam = (M - self.t) @ self.R  # R^T (M - t), row vectors
+        q = np.stack([self.sx * p_cam[:, 0] + self.cx, self.sy * p_cam[:, 1] + self.cy], -1)
+        return q, np.ones(len(M), dtype=bool)
+
+    def incoming(self, M):
+        return np.broadcast_to(self.d_cam, np.shape(M))  # parallel rays
 
     def stock_sensor(self, mi, scale: float = 1.0) -> dict:
         """Mitsuba's ``orthographic`` sensor at the camera's pose, with the rig's scales (mesh mode).
@@ -153,91 +172,39 @@ class ParacatadioptricRig(Rig):
         # the manufacturer's mirror data: shape and size, not the camera's pose
         return {"mirror_shape": {"kind": "paraboloid", "h": self.h, "rim_radius": self.rim}}
 
-    # -- pixel -> ray (shared by NumPy ground truth and the Dr.Jit sensor) ----------
-    def trace_components(self, ops, u, v):
-        h, R, t = self.h, self._R, self._t
-        xc, yc = (u - self.cx) / self.sx, (v - self.cy) / self.sy
-        ox = R[0][0] * xc + R[0][1] * yc + t[0]
-        oy = R[1][0] * xc + R[1][1] * yc + t[1]
-        oz = R[2][0] * xc + R[2][1] * yc + t[2]
-        dx, dy, dz = R[0][2], R[1][2], R[2][2]
-        # the line o + s d against F = x^2 + y^2 - 2 h z - h^2 = 0 (F < 0 inside the paraboloid)
-        A = dx * dx + dy * dy  # a Python float: the same for every pixel
-        B = 2.0 * (ox * dx + oy * dy - h * dz)
-        C = ox * ox + oy * oy - 2.0 * h * oz - h * h
-        disc = B * B - 4.0 * A * C
-        sq = ops.sqrt(ops.maximum(disc, 0.0))
-        qq = -0.5 * (B + ops.select(B >= 0.0, sq, -sq))  # stable roots: qq / A and C / qq
-        # the entry point (where F turns negative) is the smaller root: C / qq when B < 0
-        ok_q = ops.abs(qq) > 1e-30
-        s_c = C / ops.select(ok_q, qq, 1.0)
-        s = ops.select(B < 0.0, s_c, qq / A) if A > 0.0 else s_c
-        px, py, pz = ox + s * dx, oy + s * dy, oz + s * dz
-        valid = (disc >= 0.0) & ok_q & (px * px + py * py <= self.rim * self.rim)
-        if A > 0.0:
-            valid = valid & ((B < 0.0) | (qq < 0.0))
-        # outward normal (grad F / 2), then the law of reflection
-        nn = ops.sqrt(px * px + py * py + h * h)
-        nx, ny, nz = px / nn, py / nn, -h / nn
-        dn = dx * nx + dy * ny + dz * nz
-        r = (dx - 2.0 * dn * nx, dy - 2.0 * dn * ny, dz - 2.0 * dn * nz)
-        if self.parts is not None:  # the reflection of the camera's own lens hides what lies behind it
-            valid = valid & ~self.parts.blocks(ops, (px, py, pz), r)
-        return (px, py, pz), r, valid
-
-    # -- point -> pixel: the reflection law ----------------------------------------
+    # -- the mirror: F = x^2 + y^2 - 2 h z - h^2 = 0 (F < 0 inside the paraboloid) -------------------
     def mirror_height(self, r2):
         return (r2 - self.h**2) / (2 * self.h)
 
-    def mirror_point(self, xy: np.ndarray) -> np.ndarray:
-        """Mirror points ``(N, 3)`` above ``xy (N, 2)``."""
-        return self._surface(np.asarray(xy, dtype=float))[0]
+    def ray_quadratic(self, o, d):
+        h = self.h
+        A = d[0] * d[0] + d[1] * d[1]  # a Python float: the same for every pixel
+        B = 2.0 * (o[0] * d[0] + o[1] * d[1] - h * d[2])
+        C = o[0] * o[0] + o[1] * o[1] - 2.0 * h * o[2] - h * h
+        return A + 0.0 * B, B, C  # A as an array of the ops kind, for the roots' guards
 
-    def _surface(self, xy):
+    def normal(self, ops, p):
+        # outward (grad F / 2), towards the camera
+        nn = ops.sqrt(p[0] * p[0] + p[1] * p[1] + self.h * self.h)
+        return p[0] / nn, p[1] / nn, -self.h / nn
+
+    def surface(self, xy):
         M = np.concatenate([xy, self.mirror_height(xy[..., 0] ** 2 + xy[..., 1] ** 2)[..., None]], axis=-1)
         return M, xy[..., 0] / self.h, xy[..., 1] / self.h
 
-    def _path_gradient(self, xy, p):
-        """Gradient over the mirror point's (x, y) of ``d . M + |p - M|`` (wavefront to point)."""
-        M, zx, zy = self._surface(xy)
-        e = self.d_cam + normalize(M - p)
-        return np.stack([e[..., 0] + e[..., 2] * zx, e[..., 1] + e[..., 2] * zy], axis=-1)
-
-    def mirror_points(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Mirror points ``(N, 3)`` reflecting ``p (N, 3)`` into the camera, and a convergence mask.
-
-        Newton on the path gradient, started at the central solution (where the
-        line from the focus to ``p`` meets the mirror; exact when aligned).
-        """
-        p = np.asarray(p, dtype=float).reshape(-1, 3)
+    def central_start(self, p):
+        """Where the line from the focus to ``p`` meets the mirror (exact when aligned)."""
         w = normalize(p)
         denom = 1.0 - w[:, 2]
         lam = np.where(denom > 1e-12, self.h / np.where(denom > 1e-12, denom, 1.0), 0.0)
-        xy0 = (lam[:, None] * w)[:, :2]
-        xy, converged = newton_stationary(lambda xy: self._path_gradient(xy, p), xy0, max_step=0.5 * self.h)
-        M, _, _ = self._surface(xy)
-        return M, converged & np.all(np.isfinite(M), axis=-1)
+        return (lam[:, None] * w)[:, :2]
 
-    def mirror_normal(self, M: np.ndarray) -> np.ndarray:
-        """Outward unit normals ``(N, 3)`` at mirror points ``M (N, 3)`` (away from the focus side)."""
-        return normalize(np.stack([M[..., 0], M[..., 1], np.full(M.shape[:-1], -self.h)], -1))
+    def newton_steps(self):
+        return 0.5 * self.h, None
 
-    def project(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        p = np.asarray(p, dtype=float)
-        shape = p.shape[:-1]
-        p = p.reshape(-1, 3)
-        with np.errstate(all="ignore"):
-            M, ok = self.mirror_points(p)
-            n = self.mirror_normal(M)
-            p_cam = (M - self.t) @ self.R  # R^T (M - t), row vectors
-            q = np.stack([self.sx * p_cam[:, 0] + self.cx, self.sy * p_cam[:, 1] + self.cy], -1)
-            valid = (
-                ok
-                & (M[:, 0] ** 2 + M[:, 1] ** 2 <= self.rim**2)
-                & (np.einsum("ij,ij->i", p - M, n) > 0)  # the point is in front of the mirror
-                & (n @ self.d_cam < 0)  # the camera sees the outer side
-                & self.in_image(q)
-            )
-            if self.parts is not None:
-                valid &= ~self.parts.blocks(NP, tuple(M.T), tuple(normalize(p - M).T))
-        return q.reshape(shape + (2,)), valid.reshape(shape)
+    @property
+    def blind_pixel(self) -> np.ndarray:
+        """The pixel ``(2,)`` where the camera sees its own lens: the mirror point whose normal is
+        the camera's axis reversed, ``(x, y) = -h (d_x, d_y) / d_z``."""
+        xy = -self.h * self.d_cam[:2] / self.d_cam[2]
+        return self.camera_pixels(self.mirror_point(xy[None]))[0][0]

@@ -1,7 +1,7 @@
 """Chessboard detection on real omnidirectional images.
 
-The detector of :mod:`omnibench.observe` (``findChessboardCornersSB`` plus a
-saddle-point refinement) is tuned on renders. Real catadioptric and fisheye
+The detector of :mod:`omnibench.detect.chessboard` (``findChessboardCornersSB``
+plus a saddle-point refinement) is tuned on renders. Real catadioptric and fisheye
 images add what renders lack: a dark or cluttered surround outside the mirror
 or lens circle, over-exposed boards whose white squares bloom over the black
 ones (neighbouring black squares no longer touch), small boards bent strongly
@@ -23,7 +23,7 @@ Preprocessings:
   exactly.
 
 Whatever found them, corners are refined on the original image by
-:func:`omnibench.observe.refine_saddle` and then checked:
+:func:`omnibench.detect.saddle.refine_saddle` and then checked:
 
 - the grid is regular: neighbouring spacings along rows and columns differ by
   less than a factor :data:`MAX_SPACING_RATIO` and no cell folds over;
@@ -48,7 +48,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from omnibench.observe import refine_saddle
+from .saddle import refine_saddle
 
 
 @dataclass(frozen=True)
