@@ -21,9 +21,9 @@ ROOT = Path(__file__).resolve().parent
 
 
 def _render_times(rig_files, n_views: int) -> list[dict]:
+    from omnibench.bench.perf_render import first_and_steady_render_s
     from omnibench.bench.suite import load_rig_file
     from omnibench.renderers.poses import PoseSampler
-    from omnibench.renderers.scene import TargetScene
     from omnibench.renderers.targets import Chessboard
 
     rows = []
@@ -31,14 +31,7 @@ def _render_times(rig_files, n_views: int) -> list[dict]:
     for f in rig_files:
         _, rig = load_rig_file(f)
         poses = PoseSampler(rig, board).sample(n_views, np.random.default_rng(0))
-        with TargetScene(rig, board, spp=16) as scene:
-            t0 = time.perf_counter()
-            scene.render(poses[0])
-            first = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            for i, T in enumerate(poses[1:], 1):
-                scene.render(T, seed=i)
-            steady = (time.perf_counter() - t0) / max(len(poses) - 1, 1)
+        first, steady = first_and_steady_render_s(rig, board, poses, spp=16)
         rows.append({"rig": Path(f).stem, "kind": rig.kind, "size": f"{rig.width}x{rig.height}", "spp": 16,
                      "first_view_s": first, "per_view_s": steady})
     return rows

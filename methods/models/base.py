@@ -29,7 +29,9 @@ How to add a camera model (a checklist, COLMAP-style):
    the numeric-Jacobian default, ``from_ucm``), ``tests/test_methods.py``
    every method of this model on its ``calibration_example``.
 7. For the bundle adjustment (``methods/ba.py``): override ``project_jac``
-   with analytic Jacobians (the default is numeric, central differences),
+   with analytic Jacobians (the default is numeric, central differences;
+   deriving from :class:`JointProjectionModel` instead, one ``_project``
+   gives both ``project`` and ``project_jac``),
    ``from_ucm`` (or ``starts_from_ucm``) where the default start is poor,
    and ``prior_residuals`` for
    models that need regularisation (splined, pinhole-rational); set
@@ -196,3 +198,27 @@ class CameraModel:
     @classmethod
     def params_from_dict(cls, d: dict) -> np.ndarray:
         return np.array([float(d[k]) for k in cls.param_names])
+
+
+class JointProjectionModel(CameraModel):
+    """A model whose projection and analytic Jacobians come from one ``_project``.
+
+    Subclasses implement ``_project(params, p, jac, folds=True) -> (q,
+    d_q_d_p, d_q_d_params, valid)`` (the Jacobians ``None`` when ``jac`` is
+    false), shapes as :meth:`CameraModel.project_jac`. ``relaxes_folds``:
+    False for models whose domain is the same with or without folds (no
+    ``folds`` argument is passed to their ``_project`` then).
+    """
+
+    relaxes_folds: ClassVar[bool] = True
+
+    @classmethod
+    def project(cls, params, p):
+        q, _, _, valid = cls._project(params, p, jac=False)
+        return q, valid
+
+    @classmethod
+    def project_jac(cls, params, p, folds: bool = True):
+        if cls.relaxes_folds:
+            return cls._project(params, p, jac=True, folds=folds)
+        return cls._project(params, p, jac=True)

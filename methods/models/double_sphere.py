@@ -6,11 +6,11 @@ import numpy as np
 
 from . import MODELS
 from ._core import chain, normalised, pixels, stack_rows, unit
-from .base import CalibrationExample, CameraModel, DomainExample
+from .base import CalibrationExample, DomainExample, JointProjectionModel
 
 
 @MODELS.register("double-sphere")
-class DoubleSphereModel(CameraModel):
+class DoubleSphereModel(JointProjectionModel):
     """Double sphere model (Usenko et al. 3DV 2018; Caron eq. 3.30-3.32 with ``tau = alpha``).
 
     Parameters ``fx fy cx cy xi alpha`` (pixels; ``xi`` unitless, usually in
@@ -82,15 +82,6 @@ class DoubleSphereModel(CameraModel):
         with np.errstate(invalid="ignore"):
             valid = np.isfinite(d1) & (d1 > 0) & (p[..., 2] > cls._cos_min(xi, alpha) * d1)
         return valid & (0.0 <= alpha <= 1.0)
-
-    @classmethod
-    def project(cls, params, p):
-        q, _, _, valid = cls._project(params, p, jac=False)
-        return q, valid
-
-    @classmethod
-    def project_jac(cls, params, p, folds=True):
-        return cls._project(params, p, jac=True, folds=folds)
 
     @classmethod
     def _project(cls, params, p, jac, folds=True):

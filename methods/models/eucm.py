@@ -6,11 +6,11 @@ import numpy as np
 
 from . import MODELS
 from ._core import chain, normalised, pixels, stack_rows, unit
-from .base import CalibrationExample, CameraModel, DomainExample
+from .base import CalibrationExample, DomainExample, JointProjectionModel
 
 
 @MODELS.register("eucm")
-class EnhancedUnifiedModel(CameraModel):
+class EnhancedUnifiedModel(JointProjectionModel):
     """Enhanced unified camera model (Khomutenko, Garcia, Martinet 2016; Basalt's ``eucm``).
 
     Parameters ``fx fy cx cy alpha beta`` (pixels; ``alpha`` in ``[0, 1]``,
@@ -55,15 +55,6 @@ class EnhancedUnifiedModel(CameraModel):
         if alpha <= 0.5:
             return alpha / (1.0 - alpha)
         return (1.0 - alpha) / alpha
-
-    @classmethod
-    def project(cls, params, p):
-        q, _, _, valid = cls._project(params, p, jac=False)
-        return q, valid
-
-    @classmethod
-    def project_jac(cls, params, p, folds=True):
-        return cls._project(params, p, jac=True, folds=folds)
 
     @classmethod
     def _project(cls, params, p, jac, folds=True):

@@ -6,11 +6,11 @@ import numpy as np
 
 from . import MODELS
 from ._core import chain, normalised, pixels, unit
-from .base import CalibrationExample, CameraModel, DomainExample
+from .base import CalibrationExample, DomainExample, JointProjectionModel
 
 
 @MODELS.register("fov")
-class FOVModel(CameraModel):
+class FOVModel(JointProjectionModel):
     """Devernay-Faugeras field-of-view model (Basalt's ``fov``, PTAM's ATAN camera).
 
     Parameters ``fx fy cx cy w`` (pixels; ``w`` in radians, ``0 < w < pi``).
@@ -41,14 +41,7 @@ class FOVModel(CameraModel):
     family = None  # no rig gives an equivalent FOV block
     _W0 = 1.0  # start for w (radians) when fitting from a UCM
 
-    @classmethod
-    def project(cls, params, p):
-        q, _, _, valid = cls._project(params, p, jac=False)
-        return q, valid
-
-    @classmethod
-    def project_jac(cls, params, p, folds=True):  # no folds to relax
-        return cls._project(params, p, jac=True)
+    relaxes_folds = False  # no folds to relax
 
     @classmethod
     def _project(cls, params, p, jac):

@@ -7,6 +7,7 @@ from functools import lru_cache
 import numpy as np
 
 from omnibench.conventions import rotvec_to_matrix
+from omnibench.so3 import rotations
 
 from . import MODELS
 from .base import CalibrationExample, CameraModel, DomainExample
@@ -16,16 +17,6 @@ _NEWTON_TOL = 1e-13  # on the mirror point, relative to a
 _DIST_ITERS = 30
 # the model frame is the mirror frame with z reversed (as the rig's unified-model equivalent)
 _FLIP = np.array([1.0, 1.0, -1.0])
-
-
-def _rotation_and_right_jacobian(r):
-    theta = float(np.linalg.norm(r))
-    K = np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
-    if theta < 1e-6:
-        a, b, c = 1.0 - theta**2 / 6.0, 0.5 - theta**2 / 24.0, 1.0 / 6.0 - theta**2 / 120.0
-    else:
-        a, b, c = np.sin(theta) / theta, (1 - np.cos(theta)) / theta**2, (theta - np.sin(theta)) / theta**3
-    return np.eye(3) + a * K + b * K @ K, np.eye(3) - b * K + c * K @ K
 
 
 def _path_derivatives(x, y, a, b, C, px, py, pz):
@@ -89,7 +80,7 @@ def _camera_of(key: bytes):
     """:meth:`HyperbolicNonCentralModel._camera` of the parameters ``a b rim rx ry rz tx ty tz`` packed in ``key``."""
     a, b, _, rx, ry, rz, tx, ty, tz = np.frombuffer(key, dtype=float)
     c = np.sqrt(a * a + b * b)
-    R, J_r = _rotation_and_right_jacobian(np.array([rx, ry, rz]))
+    (R,), (J_r,) = rotations(np.array([rx, ry, rz]))
     C = np.array([tx, ty, tz - 2.0 * c])
     for m in (R, J_r, C):
         m.setflags(write=False)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import MODELS
-from .base import CalibrationExample, CameraModel, DomainExample
+from .base import CalibrationExample, DomainExample, JointProjectionModel
 
 #: highest polynomial degree the parameter vector holds (a method fixes the higher terms at 0)
 MAX_DEGREE = 6
@@ -15,7 +15,7 @@ _NEWTON_TOL = 1e-15  # on rho, relative
 
 
 @MODELS.register("scaramuzza")
-class ScaramuzzaModel(CameraModel):
+class ScaramuzzaModel(JointProjectionModel):
     """The Cartesian polynomial model of Scaramuzza et al. 2006 (Caron eq. 3.18-3.20).
 
     Parameters ``fx fy cx cy a2 a3 a4 a5 a6`` (pixels; ``a*`` unitless).
@@ -130,16 +130,8 @@ class ScaramuzzaModel(CameraModel):
         return rho
 
     # -- projection ------------------------------------------------------------------
-    @classmethod
-    def project(cls, params, p):
-        q, _, _, valid = cls._project(params, p, jac=False)
-        return q, valid
-
-    @classmethod
-    def project_jac(cls, params, p, folds: bool = True):
-        # ``folds`` is accepted for the interface; the inversion of theta(rho) exists
-        # only inside the fold, so the domain is never relaxed
-        return cls._project(params, p, jac=True)
+    # the inversion of theta(rho) exists only inside the fold: the domain is never relaxed
+    relaxes_folds = False
 
     @classmethod
     def _project(cls, params, p, jac):

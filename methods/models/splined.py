@@ -6,7 +6,7 @@ import numpy as np
 
 from . import MODELS
 from ._core import normalised, unit
-from .base import CalibrationExample, CameraModel, DomainExample
+from .base import CalibrationExample, DomainExample, JointProjectionModel
 
 _NEWTON_ITERS = 30
 _NEWTON_TOL = 1e-12
@@ -25,7 +25,7 @@ def _knot_names(nx: int, ny: int) -> tuple[str, ...]:
 
 
 @MODELS.register("splined")
-class SplinedStereographicModel(CameraModel):
+class SplinedStereographicModel(JointProjectionModel):
     """Stereographic projection plus a cubic B-spline correction: mrcal's splined model.
 
     Parameters ``fx fy cx cy`` then, for every knot ``(j, i)`` (row-major,
@@ -122,14 +122,7 @@ class SplinedStereographicModel(CameraModel):
         with np.errstate(invalid="ignore"):
             return (np.abs(u_x) <= (cls.NX - 3) * h / 2.0 + 1e-12) & (np.abs(u_y) <= (cls.NY - 3) * h / 2.0 + 1e-12)
 
-    @classmethod
-    def project(cls, params, p):
-        q, _, _, valid = cls._project(params, p, jac=False)
-        return q, valid
-
-    @classmethod
-    def project_jac(cls, params, p, folds=True):  # no folds to relax
-        return cls._project(params, p, jac=True)
+    relaxes_folds = False  # no folds to relax
 
     @classmethod
     def _project(cls, params, p, jac):

@@ -6,13 +6,13 @@ import numpy as np
 
 from . import MODELS
 from ._core import chain, normalised, pixels, stack_rows, unit
-from .base import CalibrationExample, CameraModel, DomainExample
+from .base import CalibrationExample, DomainExample, JointProjectionModel
 
 _EPS_DENOM = 1e-9
 
 
 @MODELS.register("ucm")
-class UnifiedModel(CameraModel):
+class UnifiedModel(JointProjectionModel):
     """Unified camera model (Geyer-Daniilidis, Barreto; Mei with zero distortion).
 
     Parameters ``fx fy cx cy xi`` (pixels; ``xi`` unitless). Caron eq. 3.24:
@@ -59,15 +59,6 @@ class UnifiedModel(CameraModel):
         if xi > 1.0 and folds:
             valid &= z_s > -1.0 / xi
         return valid
-
-    @classmethod
-    def project(cls, params, p):
-        q, _, _, valid = cls._project(params, p, jac=False)
-        return q, valid
-
-    @classmethod
-    def project_jac(cls, params, p, folds=True):
-        return cls._project(params, p, jac=True, folds=folds)
 
     @classmethod
     def _project(cls, params, p, jac, folds=True):

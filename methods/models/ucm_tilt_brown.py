@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import MODELS
-from .base import CalibrationExample, CameraModel, DomainExample
+from .base import CalibrationExample, DomainExample, JointProjectionModel
 
 _EPS_DENOM = 1e-9
 _NEWTON_ITERS = 60
@@ -23,7 +23,7 @@ def tilt_matrix(tilt_x: float, tilt_y: float):
 
 
 @MODELS.register("ucm-tilt-brown")
-class UCMTiltBrownModel(CameraModel):
+class UCMTiltBrownModel(JointProjectionModel):
     """Unified sphere model seen by a tilted perspective camera with Brown distortion.
 
     Parameters ``fx fy cx cy xi tilt_x tilt_y k1 k2 k3 p1 p2`` (pixels;
@@ -92,15 +92,7 @@ class UCMTiltBrownModel(CameraModel):
         d = radial + 2.0 * m_y * m_y * dr + 6.0 * p1 * m_y + 2.0 * p2 * m_x
         return a, b, b, d
 
-    @classmethod
-    def project(cls, params, p):
-        q, _, _, valid = cls._project(params, p, jac=False)
-        return q, valid
-
-    @classmethod
-    def project_jac(cls, params, p, folds: bool = True):
-        # ``folds`` is accepted for the interface; the domain is not relaxed
-        return cls._project(params, p, jac=True)
+    relaxes_folds = False  # the domain is not relaxed
 
     @classmethod
     def _project(cls, params, p, jac):
