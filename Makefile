@@ -6,7 +6,7 @@ OMNIBENCH := $(VENV)/bin/omnibench
 # two test processes on a 2-core machine (pytest-xdist), a test file per process
 PYTEST_ARGS ?= -q -n auto --dist loadfile
 
-.PHONY: setup bench test baseline lock real real-datasets clean
+.PHONY: setup bench test baseline check lock real real-datasets clean
 
 setup:
 	@bash scripts/bootstrap.sh
@@ -30,12 +30,21 @@ real-datasets: setup
 real: setup
 	$(OMNIBENCH) run bench/suites/real.toml --out reports/real
 
-# re-record the quick suite's regression baseline from an empty cache (commit the file, and say why
-# in the commit)
+# re-record a suite's regression baseline from an empty cache (commit the file, and say why in the
+# commit): `make baseline` (quick, about 2 min), `make baseline SUITE=paper` (37 min on 2 cores)
+SUITE ?= quick
 baseline: setup
 	@set -e; cache=$$(mktemp -d "$${TMPDIR:-/tmp}/omnibench-baseline-cache.XXXXXX"); trap 'rm -rf "$$cache"' EXIT; \
-	$(OMNIBENCH) baseline bench/suites/quick.toml --out results/baselines/quick.parquet --run-dir reports/baseline-quick \
-	  --cache "$$cache" --quiet
+	$(OMNIBENCH) baseline bench/suites/$(SUITE).toml --out results/baselines/$(SUITE).parquet \
+	  --run-dir reports/baseline-$(SUITE) --cache "$$cache" --quiet
+
+# check a suite against its baseline from an empty cache; a refactoring proves that no number moved
+# with `make check SUITE=paper CHECK_ARGS=--strict`
+CHECK_ARGS ?=
+check: setup
+	@set -e; cache=$$(mktemp -d "$${TMPDIR:-/tmp}/omnibench-check-cache.XXXXXX"); trap 'rm -rf "$$cache"' EXIT; \
+	$(OMNIBENCH) check bench/suites/$(SUITE).toml --baseline results/baselines/$(SUITE).parquet \
+	  --run-dir reports/check-$(SUITE) --cache "$$cache" --quiet $(CHECK_ARGS)
 
 # refresh constraints.txt: a fresh venv with the newest versions pyproject.toml allows, frozen
 lock:
