@@ -336,9 +336,22 @@ def restrict(suite: Suite, rigs=None, methods=None) -> Suite:
         for n in names or ():
             if n not in valid:
                 raise ConfigError(f"the suite {suite.name!r} has no {what} {n!r}; valid: {', '.join(valid)}")
-    return dataclasses.replace(
-        suite, rigs=[r for r in suite.rigs if not rigs or r.name in rigs],
-        methods=[m for m in suite.methods if not methods or m in methods])
+    kept_rigs = [r for r in suite.rigs if not rigs or r.name in rigs]
+    kept_methods = [m for m in suite.methods if not methods or m in methods]
+    spec = suite.spec
+    if "unwarp" in spec:
+        spec = {**spec, "unwarp": _restricted_unwarp(spec["unwarp"], kept_rigs, kept_methods)}
+    return dataclasses.replace(suite, rigs=kept_rigs, methods=kept_methods, spec=spec)
+
+
+def _restricted_unwarp(unwarp: dict, rigs: list, methods: list[str]) -> dict:
+    """``[suite.unwarp]`` of a restricted suite: off without its rig or its non-central method, else
+    with only the kept central methods."""
+    if not unwarp.get("rig"):
+        return unwarp
+    if unwarp["rig"] not in {r.name for r in rigs} or (unwarp["noncentral"] and unwarp["noncentral"] not in methods):
+        return {**unwarp, "rig": ""}
+    return {**unwarp, "central": [m for m in unwarp["central"] if m in methods]}
 
 
 def load_suite(path) -> Suite:

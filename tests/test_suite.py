@@ -71,3 +71,19 @@ def test_a_rig_entry_can_bring_its_own_target(tmp_path):
     assert s.target["kind"] == "chessboard"  # the suite's own target is unchanged
     with pytest.raises(ConfigError, match=r"s.toml:.*target kind"):
         load_suite(write_suite_file(tmp_path, GOOD + '[rigs.target]\nkind = "cube"\n'))
+
+
+def test_restricting_away_the_unwarp_rig_turns_the_unwarp_step_off():
+    from pathlib import Path
+
+    from omnibench.bench.suite import restrict
+
+    paper = load_suite(Path(__file__).resolve().parents[1] / "bench" / "suites" / "paper.toml")
+    unwarp = paper.spec["unwarp"]
+    assert unwarp["rig"] == "hyper-jeng-tsai-2008" and unwarp["central"]
+    assert restrict(paper, ["para-central"], None).spec["unwarp"]["rig"] == ""
+    assert restrict(paper, None, ["opencv-omnidir"]).spec["unwarp"]["rig"] == ""  # without its non-central method
+    kept = restrict(paper, [unwarp["rig"]], [unwarp["noncentral"], unwarp["central"][0]]).spec["unwarp"]
+    assert kept["rig"] == unwarp["rig"] and kept["central"] == [unwarp["central"][0]]
+    assert paper.spec["unwarp"] == unwarp  # the suite itself is untouched
+    assert restrict(paper).spec["unwarp"] == unwarp
