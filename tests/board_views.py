@@ -42,14 +42,15 @@ def board_observations(rig, n_views: int, seed: int, sigma_px: float = 0.0,
     return obs, poses
 
 
-def heldout_rmse_px(cal, held: Observations) -> float:
-    """Euclidean per-corner RMSE (pixels) over the views of ``held``, each posed by ``cal.solve_pose``.
+def heldout_rmse_px(cal, held) -> float:
+    """Euclidean per-corner RMSE (pixels) over the held-out views, each posed by ``cal.solve_pose``.
 
-    The intrinsics stay fixed; every corner must project (asserted).
+    held: an :class:`Observations` or a sequence of its views. The intrinsics
+    stay fixed; every corner must project (asserted).
     """
     squared = []
-    for v in held.views:
+    for v in (held.views if isinstance(held, Observations) else held):
         q, ok = cal.project_view(cal.solve_pose(v), v.object_points)
-        assert ok.all()
+        assert ok.all(), f"view {v.view}: {int((~ok).sum())} held-out corners outside the model"
         squared.append(np.sum((q - v.image_points) ** 2, axis=1))
     return float(np.sqrt(np.mean(np.concatenate(squared))))

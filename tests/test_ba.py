@@ -27,8 +27,7 @@ from omnibench.methods.ba import BA_MODELS
 from omnibench.methods.models import MODELS
 from omnibench.methods.synthetic import example_observations
 
-# test_mrcal and test_pinhole import heldout_rmse from here
-from board_views import heldout_rmse_px as heldout_rmse
+from board_views import heldout_rmse_px
 
 NOISE_FLOOR_PX = 0.5 * np.sqrt(2.0)
 # the models of the ba-<model> methods; each declares its calibration_example (true parameters, board angle,
@@ -61,10 +60,10 @@ def test_recovers_own_model_from_exact_points(model):
         assert key in cal.info
     est = cal.param_vector
     if model == "pinhole-rational":
-        assert cal.info["rmse_train_px"] < 1e-2 and heldout_rmse(cal, held) < 1e-2
+        assert cal.info["rmse_train_px"] < 1e-2 and heldout_rmse_px(cal, held) < 1e-2
         np.testing.assert_allclose(est[:4], params[:4], rtol=1e-3)
     elif model == "splined":
-        assert cal.info["rmse_train_px"] < 1e-2 and heldout_rmse(cal, held) < 0.05
+        assert cal.info["rmse_train_px"] < 1e-2 and heldout_rmse_px(cal, held) < 0.05
     else:
         np.testing.assert_allclose(est, params, rtol=1e-3, atol=1e-12)
         assert cal.info["rmse_train_px"] < 1e-6
@@ -76,7 +75,7 @@ def test_recovers_own_model_from_exact_points(model):
 def test_heldout_rmse_at_the_noise_floor(model):
     _, _, train, held = dataset(model, 0.5)
     cal = METHODS.get(f"ba-{model}")().calibrate(train)
-    rmse = heldout_rmse(cal, held)
+    rmse = heldout_rmse_px(cal, held)
     assert abs(rmse / NOISE_FLOOR_PX - 1.0) < 0.10, f"{model}: held-out RMSE {rmse:.4f} px"
 
 

@@ -19,9 +19,11 @@ import pytest
 
 from omnibench.errors import CalibrationFailed, ConfigError
 from omnibench.methods import METHODS, Method
-from omnibench.methods.base import Calibration, build_method
+from omnibench.methods.base import build_method
 from omnibench.methods.models import MODELS
 from omnibench.methods.synthetic import example_observations
+
+from board_views import heldout_rmse_px
 
 TRAIN_RMSE_PX = 1e-2
 HELDOUT_RMSE_PX = 5e-2
@@ -32,15 +34,6 @@ REGULARISED_RMSE_PX = {"mrcal-opencv8": 0.1}
 CORE_RTOL = 1e-3
 # models whose core (fx fy cx cy) is no identifiable quantity: a generic correction absorbs its affine part
 CORE_GAUGE_MODELS = ("splined",)
-
-
-def heldout_rmse(cal: Calibration, held) -> float:
-    sq = []
-    for v in held.views:
-        q, ok = cal.project_view(cal.solve_pose(v), v.object_points)
-        assert ok.all(), f"view {v.view}: {int((~ok).sum())} held-out corners outside the model"
-        sq.append(np.sum((q - v.image_points) ** 2, axis=1))
-    return float(np.sqrt(np.mean(np.concatenate(sq))))
 
 
 def own_model_scene(method: Method):
@@ -78,7 +71,7 @@ def test_method_recovers_its_own_model(name):
     held_limit = REGULARISED_RMSE_PX.get(name, HELDOUT_RMSE_PX)
     assert cal.info["rmse_train_px"] < train_limit, f"{name}: training RMSE {cal.info['rmse_train_px']:.3g} px"
     assert cal.info["corners_outside_domain"] == 0
-    rmse = heldout_rmse(cal, held)
+    rmse = heldout_rmse_px(cal, held)
     assert rmse < held_limit, f"{name}: held-out RMSE {rmse:.3g} px"
     if method.model not in CORE_GAUGE_MODELS:
         np.testing.assert_allclose(np.abs(cal.param_vector[:4]), params[:4], rtol=0, atol=CORE_RTOL * params[0],

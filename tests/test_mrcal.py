@@ -16,7 +16,8 @@ from omnibench.methods import METHODS
 from omnibench.methods import mrcal_peer
 from omnibench.methods.models import MODELS
 
-from test_ba import dataset, heldout_rmse
+from board_views import heldout_rmse_px
+from test_ba import dataset
 
 MISSING = mrcal_peer.mrcal_missing()
 needs_mrcal = pytest.mark.skipif(MISSING is not None, reason=f"mrcal unavailable: {MISSING}")
@@ -59,7 +60,7 @@ def test_mrcal_calibrates_its_own_model(method, model):
     cal = METHODS.get(method)().calibrate(train)
     assert cal.model == model and cal.views_used == train.view_ids
     assert abs(cal.info["rmse_train_px"] / (0.5 * np.sqrt(2)) - 1) < 0.1
-    assert abs(heldout_rmse(cal, held) / (0.5 * np.sqrt(2)) - 1) < 0.1
+    assert abs(heldout_rmse_px(cal, held) / (0.5 * np.sqrt(2)) - 1) < 0.1
     assert cal.info["lensmodel"].startswith("LENSMODEL_")
 
 

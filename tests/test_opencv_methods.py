@@ -13,9 +13,11 @@ import pytest
 
 from omnibench.conventions import transform_points
 from omnibench.errors import CalibrationFailed
-from omnibench.methods import METHODS, Calibration
+from omnibench.methods import METHODS
 from omnibench.methods.models import MODELS
 from omnibench.methods.synthetic import board_points, spread_poses, synthetic_observations
+
+from board_views import heldout_rmse_px
 
 SIZE = (1024, 768)
 MEI_TRUE = np.array([280.0, 281.0, 515.0, 380.0, 0.94, 0.0, 0.0, 0.0, 0.0, 0.0])
@@ -49,13 +51,6 @@ def kb_data():
 @pytest.fixture(scope="module")
 def ucm_calibration(mei_data):
     return METHODS.get("opencv-omnidir-ucm")().calibrate(mei_data[0])
-
-
-def heldout_rmse(cal: Calibration, view) -> float:
-    T = cal.solve_pose(view)
-    q, ok = cal.project_view(T, view.object_points)
-    assert ok.all()
-    return float(np.sqrt(np.mean(np.sum((q - view.image_points) ** 2, axis=1))))
 
 
 @pytest.mark.parametrize("name", OPENCV_METHODS)
@@ -92,7 +87,7 @@ def test_ucm_heldout_pose(ucm_calibration, mei_data):
     widest = max(held_out.views, key=lambda v: max_off_axis_deg(poses, v))
     assert max_off_axis_deg(poses, widest) > 100.0
     for view in (held_out.views[0], widest):
-        assert heldout_rmse(ucm_calibration, view) < 1e-3
+        assert heldout_rmse_px(ucm_calibration, [view]) < 1e-3
 
 
 def test_omnidir_records_dropped_views(mei_data):
@@ -122,7 +117,7 @@ def test_omnidir_full_model_fits(mei_data):
     assert cal.info["rmse_train_px"] < 1e-3
     assert abs(cal.info["rmse_train_px"] - cal.info["opencv_rms_px"]) < 1e-6
     assert cal.params["s"] == 0.0
-    assert heldout_rmse(cal, held_out.views[0]) < 1e-2
+    assert heldout_rmse_px(cal, held_out.views[:1]) < 1e-2
 
 
 def test_fisheye_recovers_kannala_brandt(kb_data):
@@ -133,7 +128,7 @@ def test_fisheye_recovers_kannala_brandt(kb_data):
     np.testing.assert_allclose([p[k] for k in ("k1", "k2", "k3", "k4")], KB_TRUE[4:], atol=1e-6)
     assert cal.info["rmse_train_px"] < 1e-3
     assert cal.views_used == train.view_ids
-    assert heldout_rmse(cal, held_out.views[-1]) < 1e-3
+    assert heldout_rmse_px(cal, held_out.views[-1:]) < 1e-3
 
 
 def test_fisheye_fails_past_90_degrees(mei_data):

@@ -11,7 +11,8 @@ import pytest
 from omnibench.errors import CalibrationFailed
 from omnibench.methods import METHODS
 
-from test_ba import NOISE_FLOOR_PX, dataset, heldout_rmse
+from board_views import heldout_rmse_px
+from test_ba import NOISE_FLOOR_PX, dataset
 
 
 def test_opencv_pinhole_interface():
@@ -22,7 +23,7 @@ def test_opencv_pinhole_interface():
 def test_opencv_pinhole_fits_rational_data():
     params, poses, train, held = dataset("pinhole-rational", 0.0)
     cal = METHODS.get("opencv-pinhole")().calibrate(train)
-    assert cal.info["rmse_train_px"] < 1e-3 and heldout_rmse(cal, held) < 1e-3
+    assert cal.info["rmse_train_px"] < 1e-3 and heldout_rmse_px(cal, held) < 1e-3
     np.testing.assert_allclose(cal.param_vector[:4], params[:4], rtol=1e-4)
     assert cal.views_used == train.view_ids and cal.info["corners_outside_domain"] == 0
 
@@ -31,7 +32,7 @@ def test_opencv_pinhole_fits_rational_data():
 def test_pinhole_methods_reach_the_noise_floor_on_radtan_data(method):
     _, _, train, held = dataset("pinhole-radtan", 0.5)
     cal = METHODS.get(method)().calibrate(train)
-    assert abs(heldout_rmse(cal, held) / NOISE_FLOOR_PX - 1) < 0.1
+    assert abs(heldout_rmse_px(cal, held) / NOISE_FLOOR_PX - 1) < 0.1
 
 
 def test_opencv_pinhole_degrades_past_90_degrees():

@@ -142,12 +142,8 @@ def _trf_lsmr(problem, s: Settings) -> Solution:
 
 
 def _trf_fd_sparse(problem, s: Settings) -> Solution:
-    lo_hi = s.bounds if s.bounds is not None else (-np.inf, np.inf)
-    x0 = np.clip(problem.x0, *lo_hi) if s.bounds is not None else problem.x0
-    res = least_squares(problem.residuals, x0, jac_sparsity=problem.jac_sparsity, method="trf", loss=s.loss,
-                        f_scale=s.f_scale_px, bounds=lo_hi, x_scale="jac", max_nfev=s.max_nfev, xtol=s.tol,
-                        ftol=s.tol, gtol=s.tol)
-    return _from_scipy(res)
+    # jac "2-point" over the sparsity pattern: scipy's Jacobian is then sparse, its steps lsmr's
+    return _from_scipy(_trf(problem.residuals, "2-point", problem.x0, s, "lsmr", jac_sparsity=problem.jac_sparsity))
 
 
 def _whitening(G):
