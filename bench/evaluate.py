@@ -15,7 +15,19 @@ import traceback
 import numpy as np
 
 from omnibench.errors import CalibrationFailed
+from omnibench.methods.uncertainty import (
+    EXACT_FIT_PX,
+    UncertaintyUnavailable,
+    count_params,
+    heldout_intrinsics_trace,
+    linearise,
+    projection_covariance,
+    worst_sigma,
+)
 from omnibench.reports.metrics import (
+    expected_heldout_rmse_px,
+    expected_train_rmse_px,
+    parameter_error_sigmas,
     parameter_errors,
     percentile,
     projection_diff,
@@ -89,7 +101,8 @@ def sanity_gate(row: dict, params: dict, image_size, noise_px: float | None) -> 
 
 
 def evaluate(method, train_obs, heldout_obs, equivalent: dict, rays: dict | None = None,
-             maps: bool = False, diff: bool = False, noise_px: float | None = None) -> dict:
+             maps: bool = False, diff: bool = False, noise_px: float | None = None,
+             uncertainty: dict | None = None) -> dict:
     """Calibrate on ``train_obs``; metrics of the training and held-out views.
 
     ``rays``: the rig's true bearings on a pixel grid (``renderers/truth.py``)
@@ -102,7 +115,14 @@ def evaluate(method, train_obs, heldout_obs, equivalent: dict, rays: dict | None
     its result did not pass :func:`sanity_gate`: a result, with its reason;
     the gate keeps the numbers in the row) or ``error`` (anything else: a bug,
     with the exception). ``noise_px``: the observations' RMS distance to the
-    truth, for the gate.
+    truth, for the gate and the expected RMSEs.
+
+    ``uncertainty``: ``{"grid_step": px, "poses": bool}`` adds the
+    covariance columns of a row that passed the gate (:func:`_uncertainty_columns`:
+    the projection uncertainty map on the grid, the expected held-out RMSE,
+    the parameter sigmas) and with ``poses`` the training poses
+    (``train_poses``); None: only the cheap statistics (``n_params``,
+    ``corners_train``, ``train_rmse_expected_px``, ``train_rmse_ratio``).
 
     Held-out coverage: ``heldout_views_posed`` of ``views_heldout`` views could
     be posed, ``heldout_corners_used`` corners are in the held-out RMSE; the
@@ -110,14 +130,17 @@ def evaluate(method, train_obs, heldout_obs, equivalent: dict, rays: dict | None
     """
     row = {"status": "ok", "reason": "", "views_train": len(train_obs.views), "views_heldout": len(heldout_obs.views)}
     if len(train_obs.views) < method.min_views:
-        return {**row, "status": "failed", "reason": f"{len(train_obs.views)} training views, method needs {method.min_views}"}
+        return {**row, "status": "failed", "failure_stage": "data",
+                "reason": f"{len(train_obs.views)} training views, method needs {method.min_views}"}
     t0 = time.perf_counter()
     try:
         cal = method.calibrate(train_obs)
     except CalibrationFailed as e:
-        return {**row, "status": "failed", "reason": e.reason, "time_s": time.perf_counter() - t0}
+        return {**row, "status": "failed", "reason": e.reason, "failure_stage": getattr(e, "stage", "optimisation"),
+                "time_s": time.perf_counter() - t0}
     except Exception as e:  # noqa: BLE001  (recorded, the suite goes on)
-        return {**row, "status": "error", "reason": f"{type(e).__name__}: {e}", "time_s": time.perf_counter() - t0,
+        return {**row, "status": "error", "failure_stage": "error", "reason": f"{type(e).__name__}: {e}",
+                "time_s": time.perf_counter() - t0,
                 "traceback": traceback.format_exc(limit=5)}
     row["time_s"] = time.perf_counter() - t0
     row["views_used"] = len(cal.views_used)
@@ -125,7 +148,13 @@ def evaluate(method, train_obs, heldout_obs, equivalent: dict, rays: dict | None
     e_train, n_train_invalid = reprojection_errors(cal, used, cal.T_cam_target)
     row["rmse_train_px"] = rmse_px(e_train)
     row["train_invalid_frac"] = n_train_invalid / max(len(e_train), 1)
-    _heldout_metrics(row, cal, heldout_obs, rays, maps)
+    heldout_poses = _heldout_metrics(row, cal, heldout_obs, rays, maps)
+    fixed = _fixed_names(method)
+    row["n_params"] = count_params(cal, fixed)
+    row["corners_train"] = int(np.count_nonzero(np.isfinite(e_train)))
+    sigma_axis = noise_px / np.sqrt(2.0) if noise_px is not None and np.isfinite(noise_px) else float("nan")
+    row["train_rmse_expected_px"] = expected_train_rmse_px(sigma_axis, row["n_params"], row["corners_train"])
+    row["train_rmse_ratio"] = _ratio(row["rmse_train_px"], row["train_rmse_expected_px"])
     row.update(parameter_errors(cal.model, cal.params, equivalent))
     row["params"] = json.dumps(cal.params)
     if len(cal.params) <= 16:  # one column per parameter; generic models (splined) only in "params"
@@ -135,16 +164,96 @@ def evaluate(method, train_obs, heldout_obs, equivalent: dict, rays: dict | None
     gate = sanity_gate(row, cal.params, train_obs.image_size, noise_px)
     if gate is not None:
         note = cal.info.get("gate_note")  # the method's own explanation of a poor result, if it has one
+        row["failure_stage"] = "sanity"
         row["status"], row["reason"] = "failed", "sanity gate: " + gate + (f"; {note}" if note else "") \
             + (f"; {row['reason']}" if row["reason"] else "")
         return row
+    if uncertainty is not None:
+        row.update(_uncertainty_columns(cal, train_obs, heldout_obs, heldout_poses, equivalent, rays, sigma_axis,
+                                        fixed, uncertainty))
+        row["heldout_rmse_ratio"] = _ratio(row["rmse_heldout_px"], row["heldout_rmse_expected_px"])
     if diff:
         row.update(_halves_diff(method, train_obs, rays, maps))
     return row
 
 
-def _heldout_metrics(row: dict, cal, heldout_obs, rays: dict | None, maps: bool) -> None:
-    """The held-out columns of ``row`` (each view posed with the intrinsics fixed) and the ray-angle ones.
+def _ratio(measured: float, expected: float) -> float:
+    """``measured / expected``; NaN where the expectation is unknown or about 0 (exact observations)."""
+    return float(measured / expected) if np.isfinite(expected) and expected > EXACT_FIT_PX else float("nan")
+
+
+def _fixed_names(method) -> tuple[str, ...]:
+    """The parameters ``method`` holds: its ``fixed_at_zero`` and, for the bundle adjustment, its ``fixed``."""
+    return tuple(getattr(method, "fixed_at_zero", ())) + tuple(getattr(method, "fixed", ()) or ())
+
+
+def _uncertainty_grid(train_obs, rays: dict | None, step: float) -> np.ndarray:
+    """Pixels ``(M, 2)`` of the uncertainty map: the rig's valid-image grid ``rays["q"]`` thinned to ``step``
+    px (its own spacing where coarser), else the image's grid at ``step`` px (real images)."""
+    if rays is None:
+        w, h = train_obs.image_size
+        return np.stack(np.meshgrid(np.arange(step / 2, w, step), np.arange(step / 2, h, step)), -1).reshape(-1, 2)
+    q = np.asarray(rays["q"], float)
+    u = np.unique(q[:, 0])
+    base = float(np.min(np.diff(u))) if len(u) > 1 else step
+    k = max(1, int(round(step / base)))
+    iu, iv = np.round((q - q.min(axis=0)) / base).astype(int).T
+    return q[(iu % k == 0) & (iv % k == 0)]
+
+
+def _uncertainty_columns(cal, train_obs, heldout_obs, heldout_poses: dict, equivalent: dict, rays: dict | None,
+                         sigma_axis: float, fixed, options: dict) -> dict:
+    """The covariance columns of a row (``uncertainty_*``, ``heldout_rmse_*``, ``param_*``, ``train_poses``).
+
+    The calibration is re-linearised at its solution (:func:`~omnibench.methods.uncertainty.linearise`);
+    the map is its worst-direction 1-sigma at the median board distance (``rays["depth_m"]``) or, for real
+    images, the median distance of the training poses. An uncertainty that cannot be given leaves NaN columns
+    and says why in ``uncertainty_note``; it never fails the row.
+    """
+    nan = float("nan")
+    out = {"noise_sigma_hat_px": nan, "heldout_rmse_expected_px": nan,
+           "uncertainty_mean_px": nan, "uncertainty_max_px": nan, "uncertainty_range_m": nan,
+           "uncertainty_map": None, "param_sigmas": None, "param_error_sigmas": nan, "uncertainty_note": ""}
+    if options.get("poses"):
+        out["train_poses"] = json.dumps({str(k): np.asarray(T, float).tolist() for k, T in cal.T_cam_target.items()})
+    try:
+        lin = linearise(cal, train_obs, fixed)
+    except UncertaintyUnavailable as e:
+        out["uncertainty_note"] = e.reason
+        return out
+    if lin.sigma_hat_px < EXACT_FIT_PX:
+        out["uncertainty_note"] = "exact observations (round-off residuals): the covariance scales to 0"
+    elif not lin.at_minimum:
+        out["uncertainty_note"] = (f"not a least-squares minimum of the reprojection error (gradient cosine "
+                                   f"{lin.gradient_cosine:.2g}): the prediction is only the linearisation at the "
+                                   "method's result")
+    out["noise_sigma_hat_px"] = lin.sigma_hat_px
+    if rays is not None:
+        range_m = float(rays["depth_m"])
+    else:
+        range_m = float(np.median([np.linalg.norm(np.asarray(T)[:3, 3]) for T in cal.T_cam_target.values()]))
+    q = _uncertainty_grid(train_obs, rays, float(options.get("grid_step", 16)))
+    sigma = worst_sigma(projection_covariance(cal, lin, q, range_m))
+    finite = sigma[np.isfinite(sigma)]
+    out.update(uncertainty_range_m=range_m,
+               uncertainty_mean_px=float(finite.mean()) if finite.size else nan,
+               uncertainty_max_px=float(finite.max()) if finite.size else nan,
+               uncertainty_map=json.dumps({"u": q[:, 0].tolist(), "v": q[:, 1].tolist(),
+                                           "px": [None if not np.isfinite(x) else round(float(x), 5) for x in sigma]}))
+    sigmas = lin.param_sigmas()
+    out["param_sigmas"] = json.dumps(sigmas)
+    out["param_error_sigmas"] = parameter_error_sigmas(cal.model, cal.params, sigmas, equivalent)
+    traces = [heldout_intrinsics_trace(cal, lin, v, heldout_poses[v.view])
+              for v in heldout_obs.views if v.view in heldout_poses]
+    noise = sigma_axis if np.isfinite(sigma_axis) else lin.sigma_hat_px
+    expected = expected_heldout_rmse_px(noise, [n for n, _ in traces], [t for _, t in traces])
+    out["heldout_rmse_expected_px"] = expected
+    return out
+
+
+def _heldout_metrics(row: dict, cal, heldout_obs, rays: dict | None, maps: bool) -> dict:
+    """The held-out columns of ``row`` (each view posed with the intrinsics fixed) and the ray-angle ones;
+    returns the held-out poses ``{view: T_cam_target}``.
 
     A view that cannot be posed counts its corners as invalid, and ``row["reason"]`` names it.
     """
@@ -167,7 +276,7 @@ def _heldout_metrics(row: dict, cal, heldout_obs, rays: dict | None, maps: bool)
     if maps:
         row["heldout_residuals"] = _residual_vectors(cal, posed, poses)
     if rays is not None:
-        ra = ray_angle_errors(cal, rays["q"], rays["v"], per_pixel=maps)
+        ra = ray_angle_errors(cal, rays, per_pixel=maps)
         if maps:
             ang = ra.pop("angles_deg")
             row["ray_angle_map"] = json.dumps({"u": rays["q"][:, 0].tolist(), "v": rays["q"][:, 1].tolist(),
@@ -180,6 +289,7 @@ def _heldout_metrics(row: dict, cal, heldout_obs, rays: dict | None, maps: bool)
     if pose_failures:
         row["reason"] = (f"{len(pose_failures)} of {len(heldout_obs.views)} held-out views could not be posed "
                          "(their corners count as invalid): " + "; ".join(pose_failures))
+    return poses
 
 
 def _residual_vectors(cal, posed, poses) -> str:
@@ -229,4 +339,5 @@ def run_task(payload: dict) -> dict:
     kwargs = payload.get("method_kwargs", {})
     method = build_method(cls, {"kind": payload["method"], **kwargs})
     return evaluate(method, payload["train"], payload["heldout"], payload["equivalent"], payload.get("rays"),
-                    payload.get("maps", False), payload.get("diff", False), payload.get("noise_px"))
+                    payload.get("maps", False), payload.get("diff", False), payload.get("noise_px"),
+                    payload.get("uncertainty"))

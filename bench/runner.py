@@ -3,11 +3,21 @@
 Phases (each cached, see :mod:`omnibench.bench.cache`):
 
 1. datasets: per rig and repetition, render (or reuse) a dataset folder,
-   linked from ``OUT/datasets/<rig>-rep<k>``;
-2. observations: per dataset and observation mode (detection runs here);
+   linked from ``OUT/datasets/<rig>-rep<k>``; the seeds stage's point sets
+   (no images) as ``OUT/datasets/<rig>-seed<k>``;
+2. observations: per dataset and observation mode (detection runs here); the
+   Monte-Carlo stage's noise draws;
 3. calibration tasks: per dataset x mode x method, in forked children with the
    suite's time limit (``local`` executor, ``--jobs N``; or ``dask``). A task
    calibrates on the training views and evaluates (:func:`evaluate`).
+
+Rows by ``split``: "main" (the rig's train/held-out split, with the predicted
+uncertainty map), "crossval" (``[suite.crossval]``), "montecarlo"
+(``[suite.montecarlo]``: the main split of rep 0, ``cv_subset`` k the noise
+draw, -1 the exact reference with ``sigma_px`` 0) and "seeds"
+(``[suite.seeds]``: ``cv_subset`` k the rig's k-th new view set,
+``dataset_seed`` its seed). Every row has ``failure_stage`` ("" when ok; see
+:data:`omnibench.errors.FAILURE_STAGES`).
 
 Each finished task is written at once to ``OUT/tasks/<task_id>.json``
 (atomically), so an interrupted run resumes with ``--resume`` and nothing
@@ -142,10 +152,12 @@ def method_code(method) -> str:
 
 
 def prepare_datasets(suite, out_dir: Path, cache: Cache, log) -> list[dict]:
-    """Render or reuse every dataset of the suite; ``[{entry, rep, dataset, key}]``."""
-    from omnibench.renderers.render import render_dataset
-    from omnibench.renderers.targets import load_target
+    """Render or reuse every dataset of the suite; ``[{entry, rep, dataset, key, seed, stage, k}]``.
 
+    ``stage`` "main": the rig's repetitions (``OUT/datasets/<rig>-rep<k>``); "seeds": the seeds stage's
+    datasets (``OUT/datasets/<rig>-seed<k>``, new random poses from the seed (suite seed, rig, "seeds", k),
+    points only: no image is rendered).
+    """
     s = suite.spec
     codes: dict = {}  # the renderer's code fingerprint by (rig class, target class)
     need_images = {e.name: any(o["mode"] == "images" for o in (e.observations or suite.observations))
@@ -157,35 +169,62 @@ def prepare_datasets(suite, out_dir: Path, cache: Cache, log) -> list[dict]:
             if entry.dataset is not None:  # an existing folder (real images), used as it is
                 ds = load_dataset(entry.dataset)
                 digest = hashlib.sha256((Path(entry.dataset) / "dataset.json").read_bytes()).hexdigest()
-                out.append({"entry": entry, "rep": rep, "dataset": ds, "key": key("given", digest), "seed": None})
+                out.append({"entry": entry, "rep": rep, "dataset": ds, "key": key("given", digest), "seed": None,
+                            "stage": "main", "k": rep})
                 continue
             seed = derived_seed(s["seed"], entry.name, rep, "dataset")
-            target = load_target(entry.target or suite.target)
-            k = _dataset_key(entry, target, s, suite.pose, seed, need_images[entry.name], codes)
-            folder = cache.dataset_dir(k) or link
-            if link.is_symlink():  # a run folder of an older version linked its datasets into the cache
-                link.unlink()
-            if (folder / "dataset.json").is_file():
-                cache.hits["datasets"] += 1
-            else:
-                cache.misses["datasets"] += 1
-                t0 = time.perf_counter()
-                render = lambda where: render_dataset(  # noqa: E731
-                    entry.rig, target, s["views"], seed, where, spp=s["spp"], images=need_images[entry.name],
-                    pose=suite.pose, realism=s["render"])
-                try:
-                    render(folder)
-                except OSError as e:
-                    if folder == link:
-                        raise
-                    cache.disable(f"cannot write the dataset into it ({e.strerror or e})")
-                    folder = link
-                    render(folder)
-                log(f"[{entry.name} rep {rep}] rendered {s['views']} views in {time.perf_counter() - t0:.1f} s")
-            if folder != link:
-                link_dataset(folder, link)
-            out.append({"entry": entry, "rep": rep, "dataset": load_dataset(link), "key": k, "seed": seed})
+            ds, k = _dataset(suite, entry, link, seed, need_images[entry.name], cache, codes, log, f"rep {rep}")
+            out.append({"entry": entry, "rep": rep, "dataset": ds, "key": k, "seed": seed, "stage": "main", "k": rep})
+    for entry in _stage_rigs(suite, "seeds"):
+        for j in range(s["seeds"]["seeds"]):
+            seed = derived_seed(s["seed"], entry.name, "seeds", j)
+            link = out_dir / "datasets" / f"{entry.name}-seed{j}"
+            ds, k = _dataset(suite, entry, link, seed, False, cache, codes, log, f"seed {j}")
+            out.append({"entry": entry, "rep": 0, "dataset": ds, "key": k, "seed": seed, "stage": "seeds", "k": j})
     return out
+
+
+def _stage_rigs(suite, stage: str) -> list:
+    """The rigs of ``[suite.<stage>]`` (montecarlo, seeds): none when it is off, else its ``rigs`` (empty: every
+    rig with a rig model; a dataset folder has no truth to draw new poses or exact points from)."""
+    spec = suite.spec.get(stage, {})
+    if not spec.get("enabled"):
+        return []
+    return [e for e in suite.rigs if e.rig is not None and (not spec["rigs"] or e.name in spec["rigs"])]
+
+
+def _dataset(suite, entry, link: Path, seed: int, images: bool, cache: Cache, codes: dict, log, label: str):
+    """``(dataset, key)``: the dataset of ``entry`` drawn from ``seed``, from the cache or rendered, as ``link``."""
+    from omnibench.renderers.render import render_dataset
+    from omnibench.renderers.targets import load_target
+
+    s = suite.spec
+    target = load_target(entry.target or suite.target)
+    k = _dataset_key(entry, target, s, suite.pose, seed, images, codes)
+    folder = cache.dataset_dir(k) or link
+    if link.is_symlink():  # a run folder of an older version linked its datasets into the cache
+        link.unlink()
+    if (folder / "dataset.json").is_file():
+        cache.hits["datasets"] += 1
+    else:
+        cache.misses["datasets"] += 1
+        t0 = time.perf_counter()
+        render = lambda where: render_dataset(  # noqa: E731
+            entry.rig, target, s["views"], seed, where, spp=s["spp"], images=images,
+            pose=suite.pose, realism=s["render"])
+        try:
+            render(folder)
+        except OSError as e:
+            if folder == link:
+                raise
+            cache.disable(f"cannot write the dataset into it ({e.strerror or e})")
+            folder = link
+            render(folder)
+        if images or label.startswith("rep"):  # the seeds stage's point sets: too many, too cheap to log
+            log(f"[{entry.name} {label}] rendered {s['views']} views in {time.perf_counter() - t0:.1f} s")
+    if folder != link:
+        link_dataset(folder, link)
+    return load_dataset(link), k
 
 
 def link_dataset(src: Path, dst: Path) -> None:
@@ -215,7 +254,8 @@ def link_dataset(src: Path, dst: Path) -> None:
 
 
 def plan_tasks(suite, datasets: list[dict], cache: Cache, log) -> list[dict]:
-    """Observations (cached) and one task per dataset x observation mode x method (x split)."""
+    """Observations (cached) and the tasks: per dataset x observation mode x method (x split), then the
+    Monte-Carlo stage's and the seeds stage's (:func:`_montecarlo_tasks`, :func:`_seeds_tasks`)."""
     env = environment()
     lib_versions = {k: env[k] for k in ("omnibench_version", "numpy_version", "scipy_version", "opencv_version")}
     observe_code = code_fingerprint(modules=OBSERVE_CODE)
@@ -224,6 +264,9 @@ def plan_tasks(suite, datasets: list[dict], cache: Cache, log) -> list[dict]:
     for d in datasets:
         entry, rep, ds = d["entry"], d["rep"], d["dataset"]
         rays = _true_rays(entry, ds)
+        if d.get("stage", "main") == "seeds":
+            tasks += _seeds_tasks(suite, d, rays, methods, observe_code, lib_versions, cache, log)
+            continue
         train, held = split_views(len(ds.views), suite.spec["heldout_fraction"],
                                   derived_seed(suite.spec["seed"], entry.name, rep, "split"))
         for oi, o in enumerate(entry.observations or suite.observations):
@@ -233,7 +276,62 @@ def plan_tasks(suite, datasets: list[dict], cache: Cache, log) -> list[dict]:
                 context = {"dataset": d, "obs_index": oi, "obs_mode": o, "obs_key": obs_key, "obs": obs,
                            "obs_rmse": obs_rmse, "rays": rays, "lib_versions": lib_versions}
                 tasks += _method_tasks(suite, context, name, method_config, method, code, ident, train, held)
+        if rep == 0 and entry.name in {e.name for e in _stage_rigs(suite, "montecarlo")}:
+            tasks += _montecarlo_tasks(suite, d, rays, train, held, methods, observe_code, lib_versions, cache, log)
     _warn_large(tasks, suite, log)
+    return tasks
+
+
+def _stage_methods(suite, stage: str, methods: dict) -> dict:
+    """The methods of ``[suite.<stage>]`` (its ``methods``; empty: every suite method), in suite order."""
+    names = suite.spec[stage]["methods"]
+    return {n: m for n, m in methods.items() if not names or n in names}
+
+
+def _montecarlo_tasks(suite, d: dict, rays, train: list[int], held: list[int], methods: dict, observe_code: str,
+                      lib_versions: dict, cache: Cache, log) -> list[dict]:
+    """``[suite.montecarlo]`` on dataset ``d`` (a rig's rep 0) and its main split: per selected method one
+    task per noise draw k (points mode, ``sigma_px``, noise seed (suite seed, rig, "mc", k); ``cv_subset`` k)
+    and the exact reference (sigma 0, ``cv_subset`` -1). Their rows carry the training poses and the
+    predicted uncertainty on a ``grid_step_px`` grid (payload ``uncertainty``)."""
+    mc = suite.spec["montecarlo"]
+    entry = d["entry"]
+    chosen = _stage_methods(suite, "montecarlo", methods)
+    uncertainty = {"grid_step": mc["grid_step_px"], "poses": True}
+    tasks = []
+    for j in [-1, *range(mc["seeds"])]:
+        o = {"mode": "points", "sigma_px": 0.0 if j < 0 else float(mc["sigma_px"])}
+        seed = derived_seed(suite.spec["seed"], entry.name, "mc", j)
+        obs_key, obs, obs_rmse = _cached_observations(suite, d, f"mc{j}", o, observe_code, cache, log, seed=seed)
+        context = {"dataset": d, "obs_index": f"mc{j}", "obs_mode": o, "obs_key": obs_key, "obs": obs,
+                   "obs_rmse": obs_rmse, "rays": rays, "lib_versions": lib_versions}
+        for name, (method_config, method, code) in chosen.items():
+            ident = _task_identity(suite, d, o, obs, obs_rmse, rays, name, method, len(train))
+            tasks.append(_task(suite, context, name, method_config, method, code, ident, "montecarlo",
+                               len(train), j, train, held, uncertainty=uncertainty,
+                               label=f"montecarlo #{j}" if j >= 0 else "montecarlo reference (sigma 0)"))
+    return tasks
+
+
+def _seeds_tasks(suite, d: dict, rays, methods: dict, observe_code: str, lib_versions: dict, cache: Cache,
+                 log) -> list[dict]:
+    """``[suite.seeds]`` on dataset ``d`` (seeds dataset k of its rig): points-mode observations of
+    ``sigma_px`` (noise seed (suite seed, rig, "seeds", k, "noise")), the main split's rule (its own draw,
+    seed (suite seed, rig, "seeds", k, "split")), one task per selected method (``cv_subset`` k); no
+    uncertainty, no maps."""
+    entry, ds, j = d["entry"], d["dataset"], d["k"]
+    o = {"mode": "points", "sigma_px": float(suite.spec["seeds"]["sigma_px"])}
+    seed = derived_seed(suite.spec["seed"], entry.name, "seeds", j, "noise")
+    obs_key, obs, obs_rmse = _cached_observations(suite, d, f"seeds{j}", o, observe_code, cache, log, seed=seed)
+    train, held = split_views(len(ds.views), suite.spec["heldout_fraction"],
+                              derived_seed(suite.spec["seed"], entry.name, "seeds", j, "split"))
+    context = {"dataset": d, "obs_index": f"seeds{j}", "obs_mode": o, "obs_key": obs_key, "obs": obs,
+               "obs_rmse": obs_rmse, "rays": rays, "lib_versions": lib_versions}
+    tasks = []
+    for name, (method_config, method, code) in _stage_methods(suite, "seeds", methods).items():
+        ident = _task_identity(suite, d, o, obs, obs_rmse, rays, name, method, len(train))
+        tasks.append(_task(suite, context, name, method_config, method, code, ident, "seeds", len(train), j,
+                           train, held, label="seeds"))
     return tasks
 
 
@@ -252,10 +350,14 @@ def _configured_methods(suite) -> dict[str, tuple[dict, object, str]]:
     return out
 
 
-def _cached_observations(suite, d: dict, oi: int, o: dict, observe_code: str, cache: Cache, log):
-    """``(key, observations, their RMS distance to the truth)`` of dataset ``d`` in observation mode ``o``."""
+def _cached_observations(suite, d: dict, oi, o: dict, observe_code: str, cache: Cache, log, seed: int | None = None):
+    """``(key, observations, their RMS distance to the truth)`` of dataset ``d`` in observation mode ``o``.
+
+    ``seed``: the noise seed (default: from the suite seed, the rig, the repetition and ``oi``, the index of
+    the mode); the key holds it, the mode and its sigma.
+    """
     entry, rep, ds = d["entry"], d["rep"], d["dataset"]
-    obs_seed = derived_seed(suite.spec["seed"], entry.name, rep, "noise", oi)
+    obs_seed = derived_seed(suite.spec["seed"], entry.name, rep, "noise", oi) if seed is None else seed
     obs_key = key("obs", OBSERVE_VERSION, observe_code, d["key"], o, obs_seed)
     cached = cache.get_pickle("observations", obs_key)
     if cached is None:
@@ -292,31 +394,58 @@ def _task_identity(suite, d: dict, o: dict, obs, obs_rmse: float, rays, name: st
 
 def _method_tasks(suite, context: dict, name: str, method_config: dict, method, code: str, ident: dict,
                   train: list[int], held: list[int]) -> list[dict]:
-    """The tasks of one method on one dataset's observations: the main split and the cross-validation."""
+    """The tasks of one method on one dataset's observations: the main split and the cross-validation.
+
+    The main split's rows carry the predicted uncertainty on a 16 px grid (payload ``uncertainty``), the
+    per-pixel maps and, where the suite asks, the halves' projection difference.
+    """
     s = suite.spec
-    d, oi, o, obs = context["dataset"], context["obs_index"], context["obs_mode"], context["obs"]
+    d = context["dataset"]
     entry, rep, ds = d["entry"], d["rep"], d["dataset"]
     diff_here = s["projection_diff"] and (not s["projection_diff_rigs"] or entry.name in s["projection_diff_rigs"])
-    # a prior can be missing or present and unusable (jeng-tsai on a paraboloid), or a peer not installed
-    skip = method.skip(obs.priors)
     tasks = []
     for split, k, j, train_ids, held_ids in _splits(suite, name, method, entry, rep, len(ds.views), train, held):
-        tasks.append({
-            "task_id": key("task", suite.name, entry.name, rep, oi, name, split, k, j),
-            "ident": {**ident, "split": split, "cv_train_views": k, "cv_subset": j,
-                      "train_view_ids": json.dumps([int(i) for i in train_ids])},
-            "calib_key": key("calib", RUNNER_VERSION, context["obs_key"], train_ids, held_ids, name, method_config,
-                             method.version, code, context["lib_versions"], diff_here and split == "main"),
-            "skip": skip or None,
-            "payload": {"method": method_config["kind"], "method_kwargs": method_config["kwargs"],
-                        "train": obs.subset(train_ids), "heldout": obs.subset(held_ids),
-                        "equivalent": ds.equivalent, "rays": context["rays"], "maps": split == "main",
-                        "noise_px": context["obs_rmse"],
-                        "diff": split == "main" and diff_here},
-            "label": f"[{entry.name} rep {rep}] {o['mode']} sigma={o['sigma_px']} {name}"
-                     + (f" cv {k} views #{j}" if split == "crossval" else ""),
-        })
+        main = split == "main"
+        tasks.append(_task(suite, context, name, method_config, method, code, ident, split, k, j, train_ids,
+                           held_ids, uncertainty=MAIN_UNCERTAINTY if main else None, maps=main,
+                           diff=main and diff_here, label=f"cv {k} views #{j}" if split == "crossval" else ""))
     return tasks
+
+
+#: the main split's predicted uncertainty: its map on this grid, no training poses in the row
+MAIN_UNCERTAINTY = {"grid_step": 16, "poses": False}
+
+
+def _task(suite, context: dict, name: str, method_config: dict, method, code: str, ident: dict, split: str,
+          k: int, j: int, train_ids: list[int], held_ids: list[int], *, uncertainty: dict | None = None,
+          maps: bool = False, diff: bool = False, label: str = "") -> dict:
+    """One calibration task: ``method`` on ``train_ids`` of the context's observations, validated on
+    ``held_ids``; its row is ``ident`` with ``split``, ``cv_train_views`` ``k`` and ``cv_subset`` ``j``.
+
+    The calibration's cache key holds everything that changes the row: the observations' key, the split,
+    the method (configuration, version, code), the libraries and the payload's options (maps, diff,
+    uncertainty).
+    """
+    d, oi, o, obs = context["dataset"], context["obs_index"], context["obs_mode"], context["obs"]
+    entry, rep, ds = d["entry"], d["rep"], d["dataset"]
+    stage = d.get("stage", "main")  # the dataset's: "main" (a repetition) or "seeds"
+    where = f"rep {rep}" if stage == "main" else f"seed {d['k']}"
+    # a prior can be missing or present and unusable (jeng-tsai on a paraboloid), or a peer not installed
+    skip = method.skip(obs.priors)
+    return {
+        "task_id": (key("task", suite.name, entry.name, rep, oi, name, split, k, j) if stage == "main"
+                    else key("task", suite.name, entry.name, stage, d["k"], oi, name, split, k, j)),
+        "ident": {**ident, "split": split, "cv_train_views": k, "cv_subset": j,
+                  "train_view_ids": json.dumps([int(i) for i in train_ids])},
+        "calib_key": key("calib", RUNNER_VERSION, context["obs_key"], train_ids, held_ids, name, method_config,
+                         method.version, code, context["lib_versions"], diff, maps, uncertainty),
+        "skip": skip or None,
+        "payload": {"method": method_config["kind"], "method_kwargs": method_config["kwargs"],
+                    "train": obs.subset(train_ids), "heldout": obs.subset(held_ids),
+                    "equivalent": ds.equivalent, "rays": context["rays"], "maps": maps,
+                    "noise_px": context["obs_rmse"], "diff": diff, "uncertainty": uncertainty},
+        "label": f"[{entry.name} {where}] {o['mode']} sigma={o['sigma_px']} {name}" + (f" {label}" if label else ""),
+    }
 
 
 #: training corners per calibration above which the suite is warned about time and memory (the issue that
@@ -358,13 +487,16 @@ def _splits(suite, name: str, method, entry, rep: int, n: int, train: list[int],
 
 
 def _true_rays(entry, ds) -> dict | None:
-    """The rig's true bearings on a 16 px grid (None for real images)."""
+    """The rig's true rays and bearings on a 16 px grid (:func:`~omnibench.renderers.truth.ray_grid`; None for
+    real images), with ``"depths_m"``: the suite's board distances, ``[min, median, max]`` over the dataset's
+    views of ``|t|`` of ``T_rig_target`` (m; ``[1.0]`` without poses), the median also as ``"depth_m"``."""
     from omnibench.renderers.truth import ray_grid
 
     if entry.rig is None:
         return None
     depths = [float(np.linalg.norm(v.T_rig_target[:3, 3])) for v in ds.views if v.T_rig_target is not None]
     rays = ray_grid(entry.rig, step=16, depth_m=float(np.median(depths)) if depths else 1.0)
+    rays["depths_m"] = [float(np.min(depths)), rays["depth_m"], float(np.max(depths))] if depths else [1.0]
     axis = rays["v"].mean(axis=0)
     axis /= np.linalg.norm(axis)
     # full field of view: twice the largest angle of a true ray from the mean direction
@@ -377,7 +509,20 @@ def _row_from_outcome(outcome) -> dict:
         return {**outcome.value, "cpu_s": outcome.cpu_seconds}
     status = "timeout" if outcome.status == "timeout" else "failed"
     reason = outcome.reason if outcome.status != "error" else f"error outside the method: {outcome.reason}"
-    return {"status": status, "reason": reason, "time_s": outcome.seconds, "cpu_s": outcome.cpu_seconds}
+    return {"status": status, "reason": reason, "time_s": outcome.seconds, "cpu_s": outcome.cpu_seconds,
+            "failure_stage": "timeout" if outcome.status == "timeout" else "error"}
+
+
+def failure_stage(result: dict) -> str:
+    """The row's ``failure_stage`` (:data:`omnibench.errors.FAILURE_STAGES`; "" for an ok row): the one the
+    task set (evaluate: the method's exception, "data", "sanity"; the runner: "timeout", "error"), else
+    from the status ("skipped", "timeout", "error"; a failed row without one: "optimisation", the
+    exception's default)."""
+    if result.get("status") == "ok":
+        return ""
+    if result.get("failure_stage"):
+        return result["failure_stage"]
+    return {"skipped": "skipped", "timeout": "timeout", "error": "error"}.get(result.get("status"), "optimisation")
 
 
 def check_run_folder(out_dir: Path, suite, resume: bool) -> None:
@@ -542,13 +687,18 @@ def _write_table(run: dict, out_dir: Path, tasks: list[dict], rows: dict[str, di
         from .unwarp_step import run_unwarp
 
         run_unwarp(suite, df, out_dir, log)
+    if "split" in df.columns and (df["split"] == "montecarlo").any():  # the Monte-Carlo stage's summary
+        from .montecarlo_step import run_montecarlo
+
+        run_montecarlo(suite, df, out_dir, log)
     log(f"done: {len(df)} rows, {stats['calibrations_run']} calibrations run, wall {stats['wall_s']:.1f} s; "
         f"cache hits {cache.hits}, misses {cache.misses}")
     return df
 
 
 def _finish(task: dict, result: dict, env: dict, suite, tasks_dir: Path) -> dict:
-    row = {"task_id": task["task_id"], **task["ident"], **result, **env, "suite_sha256": suite.sha256}
+    row = {"task_id": task["task_id"], **task["ident"], **result, "failure_stage": failure_stage(result), **env,
+           "suite_sha256": suite.sha256}
     atomic_write_bytes(tasks_dir / f"{task['task_id']}.json", json.dumps(row, default=_json_default).encode())
     return row
 

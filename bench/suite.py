@@ -31,6 +31,21 @@ A suite is TOML::
     enabled = true            # validate on the rest (Gasparini et al. 2009, section 6)
     rigs = ["hyper"]          # optional: only these rigs / methods (empty: all)
 
+    [suite.montecarlo]        # optional: the uncertainty's truth check (issue 15): each rig's rep-0
+    enabled = true            # dataset, main split, calibrated `seeds` times on points-mode noise of
+    seeds = 100               # sigma_px (cv_subset k = noise seed k), plus once on exact points
+    sigma_px = 0.5            # (cv_subset -1, sigma 0): rows with split = "montecarlo"
+    rigs = ["hyper-central"]  # optional: only these rigs / methods (empty: all)
+    methods = ["ba-ucm"]
+    grid_step_px = 32         # the grid of the predicted uncertainty map of these rows
+
+    [suite.seeds]             # optional: success rates over `seeds` new random view sets per rig
+    enabled = true            # (points only, no image render; OUT/datasets/<rig>-seed<k>), points-mode
+    seeds = 50                # noise of sigma_px, the main split's rule: rows with split = "seeds",
+    sigma_px = 0.5            # cv_subset k, dataset_seed; failure_stage says where a run failed
+    rigs = []                 # optional: only these rigs / methods (empty: all)
+    methods = []
+
     [suite.unwarp]            # optional: Jeng and Tsai's Figs. 12-13 (bench/unwarp_step.py): the
     rig = "hyper-jeng-tsai-2008"   # pseudo scene through this rig, unwarped by each calibration
     noncentral = "jeng-tsai-2008"
@@ -107,6 +122,27 @@ SUITE_FIELDS = {
     },
     "observations": Field([], "observation modes: tables with mode and sigma_px"),
 }
+#: ``[suite.montecarlo]``: N noise draws on the same views (rows ``split = "montecarlo"``, bench/runner.py)
+MONTECARLO_FIELDS = {
+    "enabled": Field(False, "also run the Monte-Carlo stage: the main split of each rig's rep-0 dataset, "
+                     "calibrated on `seeds` points-mode noise draws and once on exact points"),
+    "seeds": Field(100, "noise draws (rows cv_subset 0..seeds-1; the exact reference is cv_subset -1)", minimum=1),
+    "sigma_px": Field(0.5, "per-axis Gaussian noise of the draws", "px", minimum=0.0, exclusive=True),
+    "rigs": Field([], "rig names of the stage (empty: every rig with a rig model)"),
+    "methods": Field([], "method names of the stage (empty: every method)"),
+    "grid_step_px": Field(32, "pixel grid step of the predicted uncertainty map of these rows", "px", minimum=1),
+}
+SUITE_FIELDS["montecarlo"] = MONTECARLO_FIELDS
+#: ``[suite.seeds]``: success rates over new random view sets (rows ``split = "seeds"``, bench/runner.py)
+SEEDS_FIELDS = {
+    "enabled": Field(False, "also run the seeds stage: per rig `seeds` new datasets (new random poses, points "
+                     "only), each calibrated by every selected method on the main split's rule"),
+    "seeds": Field(50, "datasets per rig (rows cv_subset 0..seeds-1)", minimum=1),
+    "sigma_px": Field(0.5, "per-axis Gaussian noise of the points-mode observations", "px", minimum=0.0),
+    "rigs": Field([], "rig names of the stage (empty: every rig with a rig model)"),
+    "methods": Field([], "method names of the stage (empty: every method)"),
+}
+SUITE_FIELDS["seeds"] = SEEDS_FIELDS
 #: ``[suite.unwarp]``: Jeng and Tsai's Figs. 12-13 after the calibrations (``bench/unwarp_step.py``)
 UNWARP_FIELDS = {
     "rig": Field("", "a [[rigs]] name: its rig sees Jeng and Tsai's pseudo scene, unwarped into the top "
@@ -341,7 +377,24 @@ def restrict(suite: Suite, rigs=None, methods=None) -> Suite:
     spec = suite.spec
     if "unwarp" in spec:
         spec = {**spec, "unwarp": _restricted_unwarp(spec["unwarp"], kept_rigs, kept_methods)}
+    for stage in ("crossval", "montecarlo", "seeds"):
+        if stage in spec:
+            spec = {**spec, stage: _restricted_stage(spec[stage], kept_rigs, kept_methods)}
     return dataclasses.replace(suite, rigs=kept_rigs, methods=kept_methods, spec=spec)
+
+
+def _restricted_stage(stage: dict, rigs: list, methods: list[str]) -> dict:
+    """``[suite.crossval]``, ``[suite.montecarlo]`` or ``[suite.seeds]`` of a restricted suite: its rig and
+    method filters keep only the kept names; a filter left empty by the restriction turns the stage off
+    (an empty filter means "all", which the restriction did not ask for)."""
+    out = dict(stage)
+    kept_rigs = {r.name for r in rigs}
+    for what, kept in (("rigs", kept_rigs), ("methods", set(methods))):
+        if out.get(what):
+            out[what] = [n for n in out[what] if n in kept]
+            if not out[what]:
+                out["enabled"] = False
+    return out
 
 
 def _restricted_unwarp(unwarp: dict, rigs: list, methods: list[str]) -> dict:
@@ -557,19 +610,23 @@ def _dataset_entry(name: str, folder: Path, as_written: str, path, text: str) ->
 
 
 def _check_rig_and_method_filters(spec: dict, rigs: list[RigEntry], methods: list[str], path, text: str) -> None:
-    """``suite.projection_diff_rigs`` and ``[suite.crossval]``'s rigs and methods name the suite's own."""
+    """``suite.projection_diff_rigs`` and the rigs and methods of ``[suite.crossval]``, ``[suite.montecarlo]``
+    and ``[suite.seeds]`` name the suite's own (the Monte-Carlo and seeds stages: rigs with a rig model,
+    not dataset folders, since they need the truth and new poses)."""
     rig_names = [r.name for r in rigs]
     for n in spec["projection_diff_rigs"]:
         if n not in rig_names:
             e = ConfigError(f"suite.projection_diff_rigs: unknown rig {n!r}; valid: {', '.join(rig_names)}",
                             "projection_diff_rigs")
             raise _located(e, path, text, hint=f'"{n}"')
-    cv = spec["crossval"]
-    for what, valid in (("rigs", rig_names), ("methods", methods)):
-        for n in cv[what]:
-            if n not in valid:
-                e = ConfigError(f"suite.crossval.{what}: unknown name {n!r}; valid: {', '.join(valid)}", what)
-                raise _located(e, path, text, hint=f'"{n}"')
+    built = [r.name for r in rigs if r.rig is not None]
+    for stage, stage_rigs in (("crossval", rig_names), ("montecarlo", built), ("seeds", built)):
+        for what, valid in (("rigs", stage_rigs), ("methods", methods)):
+            for n in spec[stage][what]:
+                if n not in valid:
+                    e = ConfigError(f"suite.{stage}.{what}: unknown name {n!r}; valid: {', '.join(valid) or 'none'}",
+                                    what)
+                    raise _located(e, path, text, hint=f'"{n}"')
 
 
 def _check_unwarp(spec: dict, rigs: list, methods: list[str], observations: list[dict], path, text: str) -> None:

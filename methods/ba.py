@@ -192,7 +192,7 @@ class OmnibenchBA(Method):
             used.append(i)
         if len(used) < self.min_views:
             raise CalibrationFailed(f"{self.name}: {len(used)} views with corners inside the {self.model} "
-                                    f"domain after the UCM start, need {self.min_views}")
+                                    f"domain after the UCM start, need {self.min_views}", stage="initialisation")
         sub = [views[i] for i in used]
         info["corners_excluded"] = int(sum((~k).sum() for k in keep))
         P, q, idx = stack_views(sub, keep)

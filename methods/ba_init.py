@@ -67,7 +67,7 @@ def scan_focal(views, image_size):
         if len(poses) >= max(1, len(views) // 2) and (best is None or score < best[0]):
             best = (score, params, poses)
     if best is None:
-        raise CalibrationFailed("ba init: no focal length of the scan posed half of the views")
+        raise CalibrationFailed("ba init: no focal length of the scan posed half of the views", stage="initialisation")
     score, params, poses = best
     return params, poses, {"init_f_px": float(params[0]), "init_xi": _XI0, "init_median_px": score,
                            "init_views_posed": len(poses)}

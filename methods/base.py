@@ -138,7 +138,7 @@ class Method:
         for the others; CalibrationFailed when fewer than ``min_views`` remain."""
         views, skipped = split_views(observations, min_points)
         if len(views) < self.min_views:
-            raise CalibrationFailed(f"{self.name}: {len(views)} usable views, need {self.min_views}")
+            raise CalibrationFailed(f"{self.name}: {len(views)} usable views, need {self.min_views}", stage="data")
         return views, skipped
 
     def result(self, observations: Observations, params, poses: dict, info: dict,
@@ -197,6 +197,17 @@ class Calibration:
     def unproject(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pixels ``(..., 2)`` to unit bearings ``(..., 3)``, validity ``(...)``."""
         return self._model.unproject(self._vec, q)
+
+    def rays(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pixels ``(..., 2)`` to rays: origins ``(..., 3)`` (m), unit directions ``(..., 3)``, validity ``(...)``.
+
+        In the calibration's camera frame (the model's frame). A central model's
+        rays all start at the frame's origin, their directions are
+        :meth:`unproject`; a non-central one gives each ray's own origin (the
+        mirror model: the reflection point on the mirror), through the model's
+        ``unproject_rays`` hook. Invalid rays may hold NaN or garbage.
+        """
+        return self._model.unproject_rays(self._vec, q)
 
     def project_view(self, T_cam_target: np.ndarray, object_points: np.ndarray):
         """Target points ``(N, 3)`` seen from pose ``T_cam_target`` to pixels ``(N, 2)``."""

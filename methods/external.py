@@ -171,7 +171,8 @@ class ExternalMethod(Method):
             except ProcessLookupError:
                 pass
             proc.communicate()
-            raise CalibrationFailed(f"{self.name}: the command ran past its {self.timeout_s:g} s limit") from None
+            raise CalibrationFailed(f"{self.name}: the command ran past its {self.timeout_s:g} s limit",
+                                    stage="timeout") from None
         return proc.returncode, (err or "") + ("" if err else out or ""), time.perf_counter() - t0
 
     def _calibration_file(self, folder_out: Path) -> Path:
@@ -194,7 +195,8 @@ class ExternalMethod(Method):
         from omnibench.interop.export import write_observations_folder
 
         if len(observations.views) < self.min_views:
-            raise CalibrationFailed(f"{self.name}: {len(observations.views)} views, need {self.min_views}")
+            raise CalibrationFailed(f"{self.name}: {len(observations.views)} views, need {self.min_views}",
+                                    stage="data")
         if self.keep_dir:
             work = Path(self.keep_dir)
             work.mkdir(parents=True, exist_ok=True)
@@ -208,12 +210,12 @@ class ExternalMethod(Method):
             try:
                 write_observations_folder(observations, folder_in)
             except ConfigError as e:
-                raise CalibrationFailed(f"{self.name}: cannot export the observations: {e}") from None
+                raise CalibrationFailed(f"{self.name}: cannot export the observations: {e}", stage="data") from None
             argv, shell = self._argv(folder_in, folder_out, observations.image_size)
             try:
                 code, err, seconds = self._run(argv, shell, folder_out)
             except OSError as e:
-                raise CalibrationFailed(f"{self.name}: cannot start the command: {e}") from None
+                raise CalibrationFailed(f"{self.name}: cannot start the command: {e}", stage="error") from None
             tail = " | ".join(line.strip() for line in err.strip().splitlines()[-_STDERR_LINES:] if line.strip())
             if code != 0:
                 raise CalibrationFailed(f"{self.name}: the command exited with status {code}" +

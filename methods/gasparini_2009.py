@@ -183,7 +183,7 @@ def sphere_intrinsics(omega, Nrm, Ms, n: int, who: str):
     """
     K_n = calibration_matrix(omega)
     if K_n is None:
-        raise CalibrationFailed(f"{who}: the image of the absolute conic is not definite")
+        raise CalibrationFailed(f"{who}: the image of the absolute conic is not definite", stage="initialisation")
     K = np.linalg.inv(Nrm) @ K_n
     K = K / K[2, 2]
     decomposed = [factor_sphere_rows(lift_matrix(np.linalg.inv(K_n)) @ M, n) for M in Ms]
@@ -191,7 +191,7 @@ def sphere_intrinsics(omega, Nrm, Ms, n: int, who: str):
     xi = float(np.sqrt(max(np.median(xi2), 0.0)))
     params = np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2], xi])
     if not (np.all(np.isfinite(params)) and params[0] > 0 and params[1] > 0):
-        raise CalibrationFailed(f"{who}: invalid linear intrinsics {params.tolist()}")
+        raise CalibrationFailed(f"{who}: invalid linear intrinsics {params.tolist()}", stage="initialisation")
     return params, K, decomposed, xi2
 
 
@@ -246,7 +246,8 @@ def linear_calibration(views, image_size, iac: str = "auto"):
         iac = "circular-points" if len(views) >= 3 else "para-null-space"
     if iac == "circular-points":
         if len(views) < 3:
-            raise CalibrationFailed(f"gasparini: the IAC from circular points needs 3 views, got {len(views)}")
+            raise CalibrationFailed(f"gasparini: the IAC from circular points needs 3 views, got {len(views)}",
+                                    stage="data")
         omega = iac_from_circular_points(Hs)
     elif iac == "para-null-space":
         omega = iac_from_null_space(Hs)

@@ -104,9 +104,9 @@ def _mirror_shape(observations: Observations, method: str) -> tuple[float, float
     """``(a, b, rim_radius)`` (metres) of the ``mirror_shape`` prior; CalibrationFailed unless a hyperboloid."""
     shape = observations.priors.get("mirror_shape")
     if not shape:
-        raise CalibrationFailed(f"{method}: needs the mirror_shape prior")
+        raise CalibrationFailed(f"{method}: needs the mirror_shape prior", stage="data")
     if shape.get("kind") != "hyperboloid":
-        raise CalibrationFailed(f"{method}: the mirror is a {shape.get('kind')!r}, not a hyperboloid")
+        raise CalibrationFailed(f"{method}: the mirror is a {shape.get('kind')!r}, not a hyperboloid", stage="data")
     return float(shape["a"]), float(shape["b"]), float(shape["rim_radius"])
 
 
@@ -154,7 +154,8 @@ class JengTsai2008(Method):
         if params is None:
             if central_params is None:
                 raise CalibrationFailed(f"{self.name}: the central fit failed ({info['central_fit']['failed']}) "
-                                        f"and so did the rim-ring start ({info.get('ring_start_failed')})")
+                                        f"and so did the rim-ring start ({info.get('ring_start_failed')})",
+                                        stage="initialisation")
             info["start"] = ("central fit (gasparini-2009, unified model): " +
                              ("asked for" if self.start == "central" else info.pop("ring_start_failed")))
             poses = pose_views(self.name, cls, central_params, views, central_poses)
@@ -176,7 +177,8 @@ class JengTsai2008(Method):
             central = Gasparini2009(tilt=False).calibrate(observations.subset([v.view for v in views]))
         except CalibrationFailed as e:
             if RIM_RING not in observations.extra or self.start == "central":
-                raise CalibrationFailed(f"{self.name}: the central fit failed ({e.reason})") from None
+                raise CalibrationFailed(f"{self.name}: the central fit failed ({e.reason})",
+                                        stage="initialisation") from None
             info["central_fit"] = {"failed": e.reason, "seconds": time.perf_counter() - t0}
             return None, [None for _ in views]
         u = central.params
@@ -194,7 +196,8 @@ class JengTsai2008(Method):
                                        self.distortion, info)
         except RingStartFailed as e:
             if self.start == "rim-ring":
-                raise CalibrationFailed(f"{self.name}: start 'rim-ring', but {e.reason}") from None
+                raise CalibrationFailed(f"{self.name}: start 'rim-ring', but {e.reason}",
+                                        stage="initialisation") from None
             info["ring_start_failed"] = e.reason
             return None, None
         try:

@@ -74,7 +74,7 @@ def board_grid(observations: Observations):
     """Observations as mrcal's board array ``(Nviews, rows, cols, 3)``, and the views used."""
     t = observations.target
     if t.get("kind") != "chessboard" or "inner_corners" not in t or "square_m" not in t:
-        raise CalibrationFailed(f"mrcal: needs a chessboard target, got {t}")
+        raise CalibrationFailed(f"mrcal: needs a chessboard target, got {t}", stage="data")
     cols, rows = (int(x) for x in t["inner_corners"])
     spacing = float(t["square_m"])
     views, _ = split_views(observations, 6)
@@ -84,7 +84,7 @@ def board_grid(observations: Observations):
         r, c = np.divmod(v.point_ids, cols)
         expected = np.stack([c * spacing, r * spacing, np.zeros(len(v))], axis=1)
         if not np.allclose(v.object_points, expected, atol=1e-9):
-            raise CalibrationFailed("mrcal: target points are not the grid (col, row) * square_m")
+            raise CalibrationFailed("mrcal: target points are not the grid (col, row) * square_m", stage="data")
         grid[k, r, c, :2] = v.image_points
         grid[k, r, c, 2] = 1.0
     return grid, views, spacing
@@ -98,7 +98,7 @@ def run_worker(arrays: dict, timeout_s: float = TIMEOUT_S) -> dict:
     """
     missing = mrcal_missing()
     if missing:
-        raise CalibrationFailed(f"mrcal unavailable: {missing}")
+        raise CalibrationFailed(f"mrcal unavailable: {missing}", stage="error")
     with tempfile.TemporaryDirectory(prefix="omnibench-mrcal-") as tmp:
         src, dst = Path(tmp) / "in.npz", Path(tmp) / "out.json"
         np.savez(src, **{k: np.asarray(v) for k, v in arrays.items()})
@@ -106,10 +106,10 @@ def run_worker(arrays: dict, timeout_s: float = TIMEOUT_S) -> dict:
             run = subprocess.run([mrcal_python(), str(WORKER), str(src), str(dst)], capture_output=True,
                                  text=True, timeout=timeout_s, env={**os.environ, **_WORKER_ENV})
         except subprocess.TimeoutExpired:
-            raise CalibrationFailed(f"mrcal worker ran past {timeout_s:g} s") from None
+            raise CalibrationFailed(f"mrcal worker ran past {timeout_s:g} s", stage="timeout") from None
         if not dst.is_file():
             tail = " ".join(run.stderr.strip().splitlines()[-3:])
-            raise CalibrationFailed(f"mrcal worker exited {run.returncode} without a result: {tail}")
+            raise CalibrationFailed(f"mrcal worker exited {run.returncode} without a result: {tail}", stage="error")
         return json.loads(dst.read_text())
 
 
@@ -135,14 +135,14 @@ class MrcalPeer(Method):
     def calibrate(self, observations: Observations) -> Calibration:
         grid, views, spacing = board_grid(observations)
         if len(views) < self.min_views:
-            raise CalibrationFailed(f"{self.name}: {len(views)} usable views, need {self.min_views}")
+            raise CalibrationFailed(f"{self.name}: {len(views)} usable views, need {self.min_views}", stage="data")
         W, H = (int(x) for x in observations.image_size)
         t0 = time.perf_counter()
         try:
             out = run_worker({"observations": grid, "image_size": np.array([W, H]), "spacing": spacing,
                               "lensmodel": self.lensmodel, "focal_seeds": np.array(FOCAL_SEEDS) * W})
         except CalibrationFailed as e:
-            raise CalibrationFailed(f"{self.name}: {e.reason}") from None
+            raise CalibrationFailed(f"{self.name}: {e.reason}", stage=e.stage) from None
         seconds = time.perf_counter() - t0
         if not out.get("ok"):
             raise CalibrationFailed(f"{self.name}: {out.get('reason', 'mrcal failed')}")

@@ -142,7 +142,8 @@ class OpenCVFisheye(Method):
                 why = (" (the initial pose needs the corners undistorted to x/z under the start intrinsics; "
                        "cv2.fisheye cannot represent rays 90 degrees or more off axis, and corners it cannot "
                        "undistort leave too few for a view's homography)")
-            raise CalibrationFailed(f"{self.name}: every attempt failed{why}: {summary}")
+            raise CalibrationFailed(f"{self.name}: every attempt failed{why}: {summary}",
+                                    stage="initialisation" if why else "optimisation")
         best = min(ok, key=score)
         best.info["attempts"] = summary
         best.info["seconds"] = time.perf_counter() - t0

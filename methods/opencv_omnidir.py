@@ -85,7 +85,7 @@ class OpenCVOmnidir(Method):
         if len(used) < self.min_views:
             raise CalibrationFailed(
                 f"{self.name}: cv2.omnidir kept {len(used)} of {len(views)} views after its "
-                f"initialisation, need {self.min_views} (dropped views {dropped})"
+                f"initialisation, need {self.min_views} (dropped views {dropped})", stage="initialisation"
             )
         K = np.asarray(K, dtype=float)
         xi = float(np.ravel(xi)[0])

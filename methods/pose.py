@@ -86,12 +86,13 @@ def pose_from_bearings(object_points, bearings) -> np.ndarray:
     ok &= np.linalg.norm(v, axis=1) > 0
     p, v = p[ok], v[ok] / np.linalg.norm(v[ok], axis=1, keepdims=True)
     if len(p) < MIN_POINTS_PLANAR:
-        raise CalibrationFailed(f"pose: {len(p)} valid points, need at least {MIN_POINTS_PLANAR}")
+        raise CalibrationFailed(f"pose: {len(p)} valid points, need at least {MIN_POINTS_PLANAR}",
+                                stage="initialisation")
 
     c, E, sv = _target_frame(p)
     scale = sv[0] / np.sqrt(len(p))
     if scale == 0 or sv[1] <= 1e-9 * sv[0]:
-        raise CalibrationFailed("pose: target points are collinear")
+        raise CalibrationFailed("pose: target points are collinear", stage="initialisation")
     planar = sv[2] <= _PLANAR_RTOL * sv[0]
     S = skew(v)  # rows of v x (.) : 3 equations per point, rank 2
 
@@ -119,16 +120,16 @@ def pose_from_bearings(object_points, bearings) -> np.ndarray:
         if np.sum(np.einsum("ni,ni->n", v, X @ P.T)) < 0:
             P = -P
         if np.linalg.det(P[:, :3]) <= 0:
-            raise CalibrationFailed("pose: linear pose is a reflection (degenerate points)")
+            raise CalibrationFailed("pose: linear pose is a reflection (degenerate points)", stage="initialisation")
         R = _nearest_rotation(P[:, :3])
 
     t = _translation_given_rotation(R, p, v)
     front = np.einsum("ni,ni->n", v, p @ R.T + t)
     if np.median(front) <= 0:
-        raise CalibrationFailed("pose: linear pose puts the target behind its bearings")
+        raise CalibrationFailed("pose: linear pose puts the target behind its bearings", stage="initialisation")
     T = make_T(R, t)
     if not np.all(np.isfinite(T)):
-        raise CalibrationFailed("pose: non-finite linear pose")
+        raise CalibrationFailed("pose: non-finite linear pose", stage="initialisation")
     return T
 
 
@@ -153,7 +154,7 @@ def solve_pose(calibration, object_points, image_points, T_init=None) -> np.ndar
     v, valid = calibration.unproject(q)
     valid &= np.all(np.isfinite(p), axis=1) & np.all(np.isfinite(q), axis=1)
     if not valid.any():
-        raise CalibrationFailed("pose: no pixel could be unprojected by the model")
+        raise CalibrationFailed("pose: no pixel could be unprojected by the model", stage="initialisation")
     p, q, v = p[valid], q[valid], v[valid]
     T0 = pose_from_bearings(p, v) if T_init is None else np.asarray(T_init, dtype=float)
     model = MODELS.get(calibration.model)

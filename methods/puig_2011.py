@@ -199,7 +199,7 @@ def focal_scan(views, image_size):
             if best is None or score < best[0]:
                 best = (score, params, [T for _, T in scored])
     if best is None:
-        raise CalibrationFailed("puig: no focal length of the scan posed every view")
+        raise CalibrationFailed("puig: no focal length of the scan posed every view", stage="initialisation")
     return best[1], best[2]
 
 
@@ -232,7 +232,7 @@ class Puig2011DLT(Method):
                 keep.append(v)
         if len(keep) < self.min_views:
             raise CalibrationFailed(f"{self.name}: no view with {_MIN_POINTS_PER_VIEW}+ points off one quadric "
-                                    f"(a 3D target: at least three planes); dropped {skipped}")
+                                    f"(a 3D target: at least three planes); dropped {skipped}", stage="data")
         views = keep
         info = {"views_dropped": skipped}
         starts = {}

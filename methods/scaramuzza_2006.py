@@ -218,7 +218,8 @@ class Scaramuzza2006(Method):
                     if best is None or s < best[0]:
                         best = (s, c, params, fit[1])
             if best is None:
-                raise CalibrationFailed(f"{self.name}: the linear estimate failed at every centre of the grid")
+                raise CalibrationFailed(f"{self.name}: the linear estimate failed at every centre of the grid",
+                                        stage="initialisation")
             centre = best[1]
             half *= 0.5
         return best

@@ -6,7 +6,9 @@ the viewpoint). For a non-central rig there is no single viewpoint: the
 bearings are taken from the point closest, in least squares, to all the rays
 (the best central approximation's centre) to where each ray is at
 ``depth_m`` (the working distance, e.g. the median board distance), which is
-what a central calibration at that distance should predict.
+what a central calibration at that distance should predict. It also gives the
+true rays themselves (origin and direction), which the ray-angle metric
+compares at the suite's board distances (``reports/metrics.py``).
 
 :func:`caustic_extent` says how far from central a rig is: where its rays
 pass closest to the rig frame's z axis (the mirror's or the lens's axis),
@@ -30,7 +32,17 @@ def closest_point_to_rays(o: np.ndarray, d: np.ndarray) -> np.ndarray:
 
 
 def ray_grid(rig, step: int = 16, depth_m: float = 1.0) -> dict:
-    """``{"q": (M, 2), "v": (M, 3), "centre": (3,), "central": bool}`` over the valid region."""
+    """The rig's true rays on a ``step`` px grid of its valid region (rig frame, metres).
+
+    ``{"q": (M, 2) px, "o": (M, 3) ray origins, "d": (M, 3) unit ray
+    directions, "v": (M, 3) unit bearings, "centre": (3,), "central": bool,
+    "depth_m": float}``. ``o, d`` are the rays as the rig traces them (a
+    mirror rig's: the reflection point and the reflected direction); ``v``
+    the bearing a central calibration should predict: ``d`` for a central
+    rig, else the bearing from ``centre`` (the point closest to all rays) to
+    the ray's point ``o + depth_m d``. ``centre``: for a central rig the
+    rays' mean origin (not used by ``v``).
+    """
     q = rig.valid_region(step=step)
     o, d, valid = rig.trace(q)
     q, o, d = q[valid], o[valid], d[valid]
@@ -40,7 +52,8 @@ def ray_grid(rig, step: int = 16, depth_m: float = 1.0) -> dict:
     else:
         centre = closest_point_to_rays(o, d)
         v = normalize(o + depth_m * d - centre)
-    return {"q": q, "v": v, "centre": centre, "central": bool(rig.central), "depth_m": float(depth_m)}
+    return {"q": q, "o": o, "d": normalize(d), "v": v, "centre": centre, "central": bool(rig.central),
+            "depth_m": float(depth_m)}
 
 
 def caustic_extent(rig, step: int = 8) -> dict:

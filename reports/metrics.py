@@ -7,6 +7,7 @@ table carries with its unit and definition (``omnibench metrics`` prints it).
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,11 +34,13 @@ _metric("rmse_heldout_px", "px", "reprojection RMSE of held-out views: intrinsic
 _metric("heldout_median_px", "px", "median of the held-out per-corner Euclidean errors")
 _metric("heldout_p95_px", "px", "95th percentile of the held-out per-corner Euclidean errors")
 _metric("heldout_view_rmse_px", "px", "per held-out view RMSE, a JSON list in view order")
-_metric("ray_angle_error_deg", "deg", "mean angle between calibrated and true rays over a pixel grid of the valid image, after the best aligning rotation (see ray_angle_errors)")
-_metric("ray_angle_p95_deg", "deg", "95th percentile of the ray-angle errors")
-_metric("ray_angle_max_deg", "deg", "largest ray-angle error")
+_metric("ray_angle_error_deg", "deg", "mean angle between calibrated and true rays over a pixel grid of the valid image, after the best aligning rotation, at the median board distance: seen from the calibrated ray's origin, its direction against the true ray's point at that depth (see ray_angle_errors)")
+_metric("ray_angle_p95_deg", "deg", "95th percentile of the ray-angle errors (median board distance)")
+_metric("ray_angle_max_deg", "deg", "largest ray-angle error (median board distance)")
+_metric("ray_angle_depths_m", "m", "the depths the ray angles are compared at, JSON list: the dataset's board distances (min, median, max over its views of |t| of T_rig_target)")
+_metric("ray_angle_by_depth_deg", "deg", "mean ray-angle error at each of ray_angle_depths_m, JSON list in the same order (null where the model cannot map the grid); depth-independent for a central calibration of a central rig")
 _metric("model_valid_frac", "1", "fraction of the rig's valid image where the calibrated model can unproject at all")
-_metric("ray_angle_map", "deg", "per-pixel ray-angle errors on the 16 px grid, JSON {u, v, deg} (main split only)")
+_metric("ray_angle_map", "deg", "per-pixel ray-angle errors on the 16 px grid at the median board distance, JSON {u, v, deg} (main split only)")
 _metric("heldout_residuals", "px", "held-out corners and their reprojection errors, JSON [[u, v, du, dv], ...] (main split only)")
 _metric("projection_diff_px", "px", "mean mrcal-style projection difference between two calibrations from disjoint halves of the training views (see projection_diff)")
 _metric("projection_diff_max_px", "px", "largest projection difference over the grid")
@@ -102,40 +105,123 @@ def percentile(errors: np.ndarray, p: float) -> float:
     return float(np.percentile(e, p)) if e.size else float("nan")
 
 
-def ray_angle_errors(calibration, q: np.ndarray, v_true: np.ndarray, per_pixel: bool = False) -> dict:
-    """``ray_angle_error_deg`` (mean), ``ray_angle_p95_deg``, ``ray_angle_max_deg``, ``model_valid_frac``.
+def _aligning_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The orthogonal ``R (3, 3)`` minimising ``sum |R a_i - b_i|^2`` over unit vectors ``a, b (N, 3)`` (Procrustes)."""
+    U, _, Vt = np.linalg.svd(b.T @ a)
+    return U @ Vt
 
-    Over pixels ``q (M, 2)`` of the rig's valid image with true unit bearings
-    ``v_true (M, 3)`` (rig frame; see ``renderers/truth.py`` for non-central
-    rigs): the calibrated bearings ``v = unproject(q)`` are aligned to the
-    true ones by the orthogonal matrix ``R`` minimising ``sum |R v - v_true|^2``
-    (Procrustes; a reflection is allowed because a mirror rig's image is
-    mirror-reversed, so its camera frame is an improper transform of the rig
-    frame), then ``angle_i = acos(R v_i . v_true_i)``, in degrees. Pixels the
-    model cannot unproject are excluded from the angles and counted in
-    ``model_valid_frac`` (valid pixels / all pixels). ``per_pixel`` adds
-    ``"angles_deg"``: ``(M,)``, NaN where the model is not valid.
+
+def _angles_deg(dirs: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """Angles (deg) between vectors ``dirs`` and ``targets`` (both ``(N, 3)``): ``atan2(|a x b|, a . b)``,
+    accurate down to 0 (``acos`` of a dot product near 1 loses half the digits)."""
+    return np.degrees(np.arctan2(np.linalg.norm(np.cross(dirs, targets), axis=-1),
+                                 np.einsum("ij,ij->i", dirs, targets)))
+
+
+def _acos_angles_deg(dirs: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """Angles (deg) between unit vectors, ``acos`` of the clipped dot product: the earlier metric's arithmetic,
+    kept for the central calibrations' median-depth columns so that their numbers stay the same to the bit."""
+    return np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", dirs, targets), -1.0, 1.0)))
+
+
+def _unit(x: np.ndarray) -> np.ndarray:
+    """Rows of ``x (N, 3)`` scaled to unit length."""
+    return x / np.linalg.norm(x, axis=-1, keepdims=True)
+
+
+def ray_angle_errors(calibration, rays: dict, per_pixel: bool = False) -> dict:
+    """The ray-angle errors of a calibration against the rig's true rays, at the suite's board distances.
+
+    ``rays``: the runner's true rays on a pixel grid of the rig's valid image
+    (``renderers/truth.py::ray_grid`` and ``bench/runner.py::_true_rays``):
+    pixels ``"q" (M, 2)``, the true rays ``"o" (M, 3)`` (m) and ``"d" (M, 3)``
+    (unit), rig frame, the central bearings ``"v"`` at the median board
+    distance ``"depth_m"``, the central approximation's viewpoint
+    ``"centre"``, ``"central"`` (the rig's) and the board distances
+    ``"depths_m"`` (min, median, max; m).
+
+    One definition for every calibration: the calibration's rays
+    ``calibration.rays(q)`` (origin ``o_c``, unit direction ``d_c``) are put
+    into the rig frame by the orthogonal matrix ``R`` minimising
+    ``sum |R d_c - d_ref|^2`` (Procrustes; a reflection is allowed because a
+    mirror rig's image is mirror-reversed, so its camera frame is an improper
+    transform of the rig frame), applied to origins and directions alike.
+    At depth ``D`` the error of pixel i is the angle, seen from the
+    calibrated ray's origin, between the calibrated direction and the
+    direction to the true ray's point at that depth:
+    ``angle_i(D) = angle(R d_c, o_t + D d_t - origin)`` (deg; computed as
+    ``atan2(|a x b|, a . b)`` for non-central calibrations, which can score
+    ~0, as the clipped ``acos`` of the unit vectors' dot product for central
+    ones, the earlier arithmetic).
+
+    - A central calibration (its model's ``central``) has no position of its
+      own: its origin is the rig's central viewpoint (``centre``; for a
+      central rig every true ray passes through it, so the target is ``d_t``
+      at every depth), ``d_ref`` are the bearings ``v`` at the median depth,
+      and at the median depth the target is ``v`` itself. This is the earlier
+      metric (bearings from the central approximation's viewpoint), unchanged.
+    - A non-central calibration's frame has a physical origin (the mirror
+      model's: the mirror's inner focus, like the rig frame's): its origin is
+      ``R o_c``, ``d_ref`` the true directions ``d_t``. The exact model with
+      the rig's parameters then scores 0 at every depth.
+
+    Returns ``ray_angle_error_deg`` (mean), ``ray_angle_p95_deg``,
+    ``ray_angle_max_deg`` at the median depth, ``model_valid_frac`` (pixels
+    the model can map / all pixels; the others are left out of the angles),
+    ``ray_angle_depths_m`` and ``ray_angle_by_depth_deg`` (JSON lists: the
+    depths and the mean angle at each). ``per_pixel`` adds ``"angles_deg"``:
+    ``(M,)`` at the median depth, NaN where the model is not valid.
     """
-    v, valid = calibration.unproject(q)
-    valid = valid & np.all(np.isfinite(v), axis=-1)
-    out = {"model_valid_frac": float(valid.mean()) if len(valid) else float("nan")}
+    from omnibench.methods.models import MODELS
+
+    q = rays["q"]
+    depths = [float(x) for x in (rays.get("depths_m") or [rays["depth_m"]])]
+    central = bool(MODELS.get(calibration.model).central)
+    if central:
+        d_c, valid = calibration.unproject(q)
+        o_c = np.zeros_like(d_c)
+    else:
+        o_c, d_c, valid = calibration.rays(q)
+        valid = valid & np.all(np.isfinite(o_c), axis=-1)
+    valid = valid & np.all(np.isfinite(d_c), axis=-1)
+    out = {"model_valid_frac": float(valid.mean()) if len(valid) else float("nan"),
+           "ray_angle_depths_m": json.dumps(depths)}
     if valid.sum() < 3:
-        out.update(ray_angle_error_deg=float("nan"), ray_angle_p95_deg=float("nan"), ray_angle_max_deg=float("nan"))
+        out.update(ray_angle_error_deg=float("nan"), ray_angle_p95_deg=float("nan"), ray_angle_max_deg=float("nan"),
+                   ray_angle_by_depth_deg=json.dumps([None] * len(depths)))
         if per_pixel:
             out["angles_deg"] = np.full(len(q), np.nan)
         return out
-    a, b = v[valid], v_true[valid]
-    U, _, Vt = np.linalg.svd(b.T @ a)
-    R = U @ Vt
-    cos = np.clip(np.einsum("ij,ij->i", a @ R.T, b), -1.0, 1.0)
-    ang = np.degrees(np.arccos(cos))
+    a = d_c[valid]
+    if central:
+        b = rays["v"][valid]
+        R = _aligning_rotation(a, b)
+        dirs = a @ R.T
+        ang = _acos_angles_deg(dirs, b)  # the median depth: the bearings v
+
+        def at(D: float) -> np.ndarray:
+            if rays["central"]:  # v is d: every true ray passes through the viewpoint
+                return ang
+            o_t, d_t = rays["o"][valid], rays["d"][valid]
+            return _acos_angles_deg(dirs, _unit(o_t + D * d_t - rays["centre"]))
+    else:
+        o_t, d_t = rays["o"][valid], rays["d"][valid]
+        R = _aligning_rotation(a, d_t)
+        dirs, origins = a @ R.T, o_c[valid] @ R.T
+
+        def at(D: float) -> np.ndarray:
+            return _angles_deg(dirs, _unit(o_t + D * d_t - origins))
+
+        ang = at(float(rays["depth_m"]))
+    by_depth = [float(ang.mean()) if D == rays["depth_m"] else float(at(D).mean()) for D in depths]
     out.update(ray_angle_error_deg=float(ang.mean()), ray_angle_p95_deg=percentile(ang, 95),
-               ray_angle_max_deg=float(ang.max()))
+               ray_angle_max_deg=float(ang.max()), ray_angle_by_depth_deg=json.dumps(by_depth))
     if per_pixel:
         full = np.full(len(q), np.nan)
         full[valid] = ang
         out["angles_deg"] = full
     return out
+
 
 
 def projection_diff(cal_a, cal_b, q: np.ndarray) -> dict:
@@ -195,3 +281,155 @@ def parameter_errors(model: str, params: dict, equivalent: dict) -> dict[str, fl
             if name in ref and name in params:
                 out[f"{name}_abs_err"] = float(abs(params[name] - ref[name]))
     return out
+
+
+# -- the Monte-Carlo stage's columns (OUT/montecarlo.csv, bench/montecarlo_step.py; one row per rig and method)
+_metric("seeds_ok", "runs", "Monte-Carlo trials (noise seeds) that calibrated successfully, of `seeds`")
+_metric("seeds", "runs", "Monte-Carlo trials run (noise seeds of the same training views)")
+_metric("uncertainty_ratio", "1", "median over the grid of empirical / predicted worst-direction 1-sigma projection spread (gauge-mapped pixels over the ok trials; predicted: mean of the trials' uncertainty_map); 1 is right, > 1 over-confident")
+_metric("uncertainty_ratio_p05", "1", "5th percentile over the grid of the empirical / predicted sigma ratio")
+_metric("uncertainty_ratio_p95", "1", "95th percentile over the grid of the empirical / predicted sigma ratio")
+_metric("sigma_predicted_px", "px", "mean over the grid of the trials' mean predicted worst-direction 1-sigma (uncertainty_map)")
+_metric("sigma_empirical_px", "px", "mean over the grid of the empirical worst-direction 1-sigma: sqrt of the largest eigenvalue of the trials' 2x2 covariance of gauge-mapped pixels")
+_metric("bias_px", "px", "mean over the grid of the reference (sigma 0) calibration's projection error against the rig's true rays (see truth_projection_bias); the error the noise cannot explain")
+_metric("represents", "bool", "bias_px below 0.1 x sigma_empirical_px: the model represents the rig to well within the noise-induced spread (see bench/montecarlo_step.py)")
+
+
+def _points_at_range(o: np.ndarray, d: np.ndarray, centre: np.ndarray, range_m: float) -> np.ndarray:
+    """The points ``(M, 3)`` of rays ``o + t d`` (``d`` unit, ``t >= 0``) at ``range_m`` from ``centre``; NaN where none."""
+    oc = o - centre
+    b = np.einsum("ij,ij->i", d, oc)
+    disc = b**2 - (np.einsum("ij,ij->i", oc, oc) - range_m**2)
+    with np.errstate(invalid="ignore"):
+        t = -b + np.sqrt(disc)
+    t[~(disc >= 0) | ~(t >= 0)] = np.nan
+    return o + t[:, None] * d
+
+
+def truth_projection_bias(calibration, q: np.ndarray, o_true: np.ndarray, d_true: np.ndarray, range_m: float) -> dict:
+    """``bias_px`` (mean), ``bias_max_px`` and the per-pixel ``bias_map_px`` ``(M,)``: a model's error that no noise explains.
+
+    For grid pixels ``q (M, 2)`` with true rays ``o_true + t d_true`` (rig
+    frame, ``(M, 3)`` each; ``d_true`` need not be unit; NaN rows are left
+    out), the true point of each pixel is where its ray is ``range_m`` metres
+    from the rays' centre ``c`` (the point nearest all of them, least squares:
+    the viewpoint of a central rig, see ``renderers/truth.py``). The
+    calibration's rays (``Calibration.rays`` where the class has it, else
+    origin 0 and ``unproject``) give its own points at ``range_m`` from its
+    centre ``c_cal``. The true points are turned into the calibration's frame
+    about the centres by the orthogonal matrix ``R`` that best aligns
+    ``P - c`` with ``P_cal - c_cal`` (Procrustes, as :func:`ray_angle_errors`;
+    a reflection allowed: a mirror reverses the image; for a central model this
+    is the bearings' alignment), and projected with the calibration:
+    ``bias_i = |project(R (P_i - c) + c_cal) - q_i|`` in pixels. 0 for a model
+    that is exact for the rig; NaN where the calibration cannot map a pixel.
+    """
+    from omnibench.renderers.truth import closest_point_to_rays
+
+    q = np.asarray(q, float)
+    o_true = np.asarray(o_true, float)
+    d_true = np.asarray(d_true, float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d_true = d_true / np.linalg.norm(d_true, axis=-1, keepdims=True)
+    if hasattr(calibration, "rays"):
+        o_cal, d_cal, ok = calibration.rays(q)
+        o_cal = np.asarray(o_cal, float)
+    else:
+        d_cal, ok = calibration.unproject(q)
+        o_cal = np.zeros_like(d_cal)
+    ok = (ok & np.all(np.isfinite(d_cal), -1) & np.all(np.isfinite(o_cal), -1)
+          & np.all(np.isfinite(o_true), -1) & np.all(np.isfinite(d_true), -1))
+    out = np.full(len(q), np.nan)
+    if ok.sum() >= 3:
+        c = closest_point_to_rays(o_true[ok], d_true[ok])
+        c_cal = closest_point_to_rays(o_cal[ok], d_cal[ok]) if np.abs(o_cal[ok]).max() > 0 else np.zeros(3)
+        A = _points_at_range(o_true, d_true, c, range_m) - c
+        B = _points_at_range(o_cal, d_cal, c_cal, range_m) - c_cal
+        ok &= np.all(np.isfinite(A), -1) & np.all(np.isfinite(B), -1)
+        if ok.sum() >= 3:
+            U, _, Vt = np.linalg.svd(B[ok].T @ A[ok])
+            R = U @ Vt
+            q_hat, okp = calibration.project(A @ R.T + c_cal)
+            good = ok & okp & np.all(np.isfinite(q_hat), -1)
+            out[good] = np.linalg.norm(q_hat[good] - q[good], axis=-1)
+    finite = out[np.isfinite(out)]
+    return {"bias_px": float(finite.mean()) if finite.size else float("nan"),
+            "bias_max_px": float(finite.max()) if finite.size else float("nan"), "bias_map_px": out}
+
+
+# -- the statistical ratios and the projection uncertainty (issue 15; methods/uncertainty.py, bench/evaluate.py)
+_metric("n_params", "1", "p: the unknowns of the training fit, the free intrinsics plus 6 per posed training view (methods/uncertainty.py::free_mask: the method's fixed parameters, and those it returns as exactly 0, are not counted)")
+_metric("corners_train", "corners", "N: training corners (of the views used) the result reprojects, those in rmse_train_px")
+_metric("noise_sigma_hat_px", "px", "per-axis noise estimated from the fit: sqrt(SSR / (2N - p)) over the training corners at the solution (uncertainty rows only)")
+_metric("train_rmse_expected_px", "px", "the training RMSE least squares leaves on exact-model data with the rows' noise: sigma * sqrt(2) * sqrt(1 - p / (2N)), sigma = noise_px / sqrt(2) per axis (see expected_train_rmse_px); NaN for real images")
+_metric("train_rmse_ratio", "1", "rmse_train_px / train_rmse_expected_px: 1 on a model that represents the rig; above 1: model error (or outliers); below 1: over-fitting")
+_metric("heldout_rmse_expected_px", "px", "the held-out RMSE expected with the views re-posed: sqrt(sum_v E[SSR_v] / sum_v n_v), E[SSR_v] = sigma^2 (2 n_v - 6) + trace((I - P_pose) J_int Sigma_int J_int^T) (see expected_heldout_rmse_px; sigma: the true per-axis noise where known, else noise_sigma_hat_px)")
+_metric("heldout_rmse_ratio", "1", "rmse_heldout_px / heldout_rmse_expected_px: 1 when the held-out error is what noise and the calibration's own uncertainty explain")
+_metric("uncertainty_mean_px", "px", "mean over the grid of the predicted worst-direction 1-sigma projection uncertainty (mrcal's method with the mean-frames gauge at uncertainty_range_m; methods/uncertainty.py)")
+_metric("uncertainty_max_px", "px", "largest predicted worst-direction 1-sigma projection uncertainty over the grid")
+_metric("uncertainty_range_m", "m", "the range the uncertainty is computed at: the median board distance (synthetic rigs) or the median distance of the training poses (real images)")
+_metric("uncertainty_map", "px", "per-pixel predicted worst-direction 1-sigma, JSON {u, v, px} (null where the calibration cannot map the pixel)")
+_metric("param_sigmas", "param units", "1-sigma of each free intrinsic parameter from the covariance (sqrt of its diagonal), JSON {name: sigma}")
+_metric("param_error_sigmas", "1", "RMS over the parameters the rig's equivalent block of the same family gives of |error| / sigma (fx, fy compared in magnitude; the Cramer-Rao check: 1 is right; see parameter_error_sigmas)")
+_metric("uncertainty_note", "text", "why there is no uncertainty (a singular problem, too few corners), or that the result is not a least-squares minimum (the prediction is then only its linearisation); empty otherwise")
+_metric("train_poses", "m", "the training poses T_cam_target of the result, JSON {view: 4x4 nested list} (Monte-Carlo rows only)")
+
+
+def expected_train_rmse_px(sigma_axis_px: float, n_params: int, n_corners: int) -> float:
+    """``train_rmse_expected_px``: ``sigma * sqrt(2) * sqrt(1 - p / (2 N))``, pixels (Euclidean per corner).
+
+    sigma_axis_px: the per-axis noise (px); n_params: p; n_corners: N. What
+    a least-squares fit of a model that represents the camera exactly leaves:
+    ``E[SSR] = sigma^2 (2N - p)``, the RMSE is ``sqrt(SSR / N)``. NaN for an
+    unknown noise or ``2N <= p``.
+    """
+    if not (sigma_axis_px is not None and np.isfinite(sigma_axis_px)) or 2 * n_corners <= n_params:
+        return float("nan")
+    return float(sigma_axis_px * np.sqrt(2.0) * np.sqrt(1.0 - n_params / (2.0 * n_corners)))
+
+
+def expected_heldout_rmse_px(sigma_axis_px: float, corners_per_view, traces_px2) -> float:
+    """``heldout_rmse_expected_px``: ``sqrt(sum_v E[SSR_v] / sum_v n_v)``, pixels (Euclidean per corner).
+
+    Per held-out view of ``n_v`` corners whose 6 pose parameters are
+    re-fitted with the intrinsics held: ``E[SSR_v] = sigma^2 (2 n_v - 6) +
+    trace_v``, ``trace_v = trace((I - P_pose) J_int Sigma_int J_int^T)`` (px^2:
+    the calibration's own error seen through the part of the view's Jacobian
+    the pose cannot absorb; ``methods/uncertainty.py::heldout_intrinsics_trace``).
+    Views with a NaN trace (cannot be posed) are left out. NaN where none is left.
+    """
+    n = np.asarray(corners_per_view, dtype=float)
+    tr = np.asarray(traces_px2, dtype=float)
+    ok = np.isfinite(tr) & (n > 3)
+    if not ok.any() or not (sigma_axis_px is not None and np.isfinite(sigma_axis_px)):
+        return float("nan")
+    ssr = sigma_axis_px**2 * (2 * n[ok] - 6) + tr[ok]
+    return float(np.sqrt(ssr.sum() / n[ok].sum()))
+
+
+def parameter_error_sigmas(model: str, params: dict, sigmas: dict, equivalent: dict) -> float:
+    """``param_error_sigmas``: RMS of ``|error| / sigma`` over the parameters the rig's equivalent block gives.
+
+    The block is the model's ``family`` one (as :func:`parameter_errors`);
+    compared: every name of that block the calibration estimated (a key of
+    ``sigmas``, sigma > 0), ``fx`` and ``fy`` by magnitude. A calibration whose
+    errors are what its covariance predicts scores about 1 (the Cramer-Rao
+    check); NaN where nothing compares.
+    """
+    if not equivalent:
+        return float("nan")
+    from omnibench.methods.models import MODELS
+
+    key = MODELS.get(model).family
+    ref = equivalent.get(key) if key else None
+    if not ref:
+        return float("nan")
+    z = []
+    for name, true in ref.items():
+        s = sigmas.get(name)
+        if name not in params or not isinstance(true, (int, float)) or not s or not np.isfinite(s):
+            continue
+        err = abs(abs(params[name]) - abs(true)) if name in ("fx", "fy") else abs(params[name] - true)
+        z.append(err / s)
+    return float(np.sqrt(np.mean(np.square(z)))) if z else float("nan")
+_metric("failure_stage", "text", "where a run failed, \"\" when ok (omnibench/errors.py FAILURE_STAGES): data (too few usable views or corners, or not the data the method needs), initialisation (its start: linear estimate, focal scan, start poses), optimisation (the refinement, or the default of a method that does not say), sanity (the runner's sanity gate), timeout, error, skipped")

@@ -8,7 +8,11 @@ Writes into the output folder::
     tables/*.csv, tables/*.tex per-rig run tables and the per-method summary (booktabs)
     figures/*.png, *.pdf       held-out RMSE bars, cross-validation curves, sweeps,
                                ray-angle heat maps, held-out residual vectors; with
-                               OUT/unwarp (``[suite.unwarp]``), the unwarped views and their numbers
+                               OUT/unwarp (``[suite.unwarp]``), the unwarped views and their numbers;
+                               "Is this RMS good?" (the statistical columns, reports/statistics.py),
+                               with OUT/montecarlo.csv "Does the method know how wrong it is?"
+                               (reports/montecarlo.py), with seeds rows "Success over seeds"
+                               (reports/success.py); each only where its data are
 
 No metric is recomputed here: every number is a column of the results.
 """
@@ -23,6 +27,9 @@ from . import html as H
 from .metrics import METRICS
 from .tables import (METHOD_COLUMNS, METHOD_RUNS, column_definitions_markdown, main_rows, method_summary, run_table,
                      to_latex, to_markdown)
+from .montecarlo import montecarlo_section
+from .statistics import statistics_section
+from .success import success_section
 from .unwarping import unwarp_section
 
 ENV_COLUMNS = ["git_commit", "omnibench_version", "python_version", "numpy_version", "scipy_version",
@@ -79,6 +86,15 @@ def write_report(results_dir, out_dir=None, suite_text: str | None = None) -> Pa
         head = "Unwarping (Jeng and Tsai Figs. 12-13)"
         md += [f"## {head}", ""] + unwarping[0]
         html_sections.append((head, unwarping[1]))
+
+    # issue 15: the statistics of the main split, the Monte-Carlo stage's summary files, the seeds stage's rows
+    for head, section in (("Is this RMS good?", statistics_section(df, out_dir / "figures", _slug)),
+                          ("Does the method know how wrong it is?",
+                           montecarlo_section(results_dir, out_dir / "figures", _slug)),
+                          ("Success over seeds", success_section(df, out_dir / "figures", _slug))):
+        if section:
+            md += [f"## {head}", ""] + section[0]
+            html_sections.append((head, section[1]))
 
     for rig, g in main_rows(df).groupby("rig", sort=False):
         kind = g["rig_kind"].iloc[0]

@@ -55,7 +55,7 @@ def test_rig_by_path_relative_to_suite(tmp_path):
     s = load_suite(write_suite_file(tmp_path, text))
     assert s.rigs[0].rig.spec["fov_deg"] == 190.0
     (tmp_path / "rigs" / "f.toml").write_text('[rig]\nkind = "fisheye"\nfov_deg = 390.0\n')
-    with pytest.raises(ConfigError, match=r"f.toml.*fov_deg must be in \(0, 200\]"):
+    with pytest.raises(ConfigError, match=r"f.toml.*fov_deg must be in \(0, 240\]"):
         load_suite(write_suite_file(tmp_path, text))
 
 

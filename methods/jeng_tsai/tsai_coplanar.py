@@ -149,15 +149,15 @@ def tsai_coplanar(P_base, q, principal_point, focal_px=None, aspect: float = 1.0
     P = np.asarray(P_base, dtype=float).reshape(-1, 3)
     q = np.asarray(q, dtype=float).reshape(-1, 2)
     if len(P) < _MIN_POINTS:
-        raise CalibrationFailed(f"tsai: {len(P)} ring points, need {_MIN_POINTS}")
+        raise CalibrationFailed(f"tsai: {len(P)} ring points, need {_MIN_POINTS}", stage="data")
     if np.abs(P[:, 2]).max() > 1e-12:
-        raise CalibrationFailed("tsai: the coplanar method needs points on z = 0")
+        raise CalibrationFailed("tsai: the coplanar method needs points on z = 0", stage="data")
     cx, cy = principal_point
     X = q[:, 0] - cx
     Y = (q[:, 1] - cy) * (aspect if focal_px is None else focal_px[0] / focal_px[1])  # in fx units
     candidates = _linear_candidates(P, X, Y, focal_px)
     if not candidates:
-        raise CalibrationFailed("tsai: no solution with the plane in front of the camera")
+        raise CalibrationFailed("tsai: no solution with the plane in front of the camera", stage="initialisation")
     focal = None if focal_px is None else (float(focal_px[0]), float(focal_px[1]))
     cand, res = _refine_on_eq9(candidates, P, q, cx, cy, focal, aspect, distortion)
     fx, fy = (res.x[-1], res.x[-1] / aspect) if focal is None else focal

@@ -119,9 +119,12 @@ class CameraModel:
     def unproject_rays(cls, params: np.ndarray, q: np.ndarray):
         """Pixels ``(..., 2)`` to rays: origins ``(..., 3)``, unit directions ``(..., 3)``, validity.
 
-        Optional, for non-central models (``central = False``), whose
-        :meth:`unproject` can only give a direction; this default is the
-        central one: every ray starts at the origin of the camera frame.
+        The hook behind ``Calibration.rays`` (and the ray-angle metric at
+        depth, ``reports/metrics.py``). Non-central models (``central =
+        False``), whose :meth:`unproject` can only give a direction, override
+        it with each ray's own origin (metres, the model's frame); this
+        default is the central one: every ray starts at the origin of the
+        camera frame, its direction is :meth:`unproject`.
         """
         v, valid = cls.unproject(params, q)
         return np.zeros_like(v), v, valid

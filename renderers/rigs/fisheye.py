@@ -33,7 +33,7 @@ No real lens follows any of them exactly (see ``lens-prescription``).
 Parameters in ``equivalent`` use the models' names (``fx fy cx cy`` first, then
 ``xi``, ``alpha``, ``beta``, ``k1..k4``).
 
-The lens sees rays with ``theta <= fov_deg / 2`` (at most 200 degrees in all);
+The lens sees rays with ``theta <= fov_deg / 2`` (at most 240 degrees in all);
 ``fov_deg`` must stay inside the projection's domain, where ``g`` increases
 (e.g. below 180 degrees for orthographic, below ``2 acos(-xi)`` for ucm with
 xi < 1). Central: every ray starts at the origin.
@@ -57,6 +57,9 @@ PROJECTIONS = (
     "kannala-brandt", "ucm", "eucm", "double-sphere",
 )
 _KB_MAX_NEWTON_ITERS = 30
+#: the widest lens (degrees): 220-250 degree lenses exist (Entaniya's, for one), and 240 is where
+#: peer calibrators are reported to fail (issue 15)
+MAX_FOV_DEG = 240.0
 
 
 @RIGS.register("fisheye")
@@ -73,7 +76,7 @@ class FisheyeRig(Rig):
         "cy": Field(383.5, "principal point v", "px"),
         "width": Field(1024, "image width", "px", minimum=1),
         "height": Field(768, "image height", "px", minimum=1),
-        "fov_deg": Field(180.0, "full field of view (at most 200, inside the projection's domain)", "deg"),
+        "fov_deg": Field(180.0, "full field of view (at most 240, inside the projection's domain)", "deg"),
         "k1": Field(0.0, "kannala-brandt: coefficient of theta^3"),
         "k2": Field(0.0, "kannala-brandt: coefficient of theta^5"),
         "k3": Field(0.0, "kannala-brandt: coefficient of theta^7"),
@@ -97,13 +100,22 @@ class FisheyeRig(Rig):
                      "cx": 511.1, "cy": 384.4},
         "double-sphere-195": {"projection": "double-sphere", "fov_deg": 195.0, "f": 190.0, "fy": 191.5,
                               "xi": -0.18, "alpha": 0.59, "cx": 510.6, "cy": 382.2},
+        # 240 degrees (the FOV sweep's lenses, bench/rigs/fisheye-*-240.toml): the 195 / 185 degree lenses'
+        # shapes opened up (model domains: double sphere to 253 deg, EUCM to 260 deg), and a Kannala-Brandt
+        # lens close to equidistant, as the 220-250 degree lenses on the market are
+        "double-sphere-240": {"projection": "double-sphere", "fov_deg": 240.0, "f": 150.0, "fy": 151.2,
+                              "xi": -0.18, "alpha": 0.59, "cx": 511.9, "cy": 383.1},
+        "eucm-240": {"projection": "eucm", "fov_deg": 240.0, "f": 185.0, "fy": 186.1, "alpha": 0.62, "beta": 1.15,
+                     "cx": 510.4, "cy": 384.8},
+        "kannala-brandt-240": {"projection": "kannala-brandt", "fov_deg": 240.0, "f": 165.0, "fy": 166.3,
+                               "cx": 512.6, "cy": 382.7, "k1": 0.018, "k2": -0.004, "k3": 0.0006, "k4": -0.00004},
     }
 
     def setup(self) -> None:
         s = self.spec
         proj = self.projection = s["projection"]
-        if not 0 < s["fov_deg"] <= 200:
-            raise ConfigError(f"fisheye: fov_deg must be in (0, 200], got {s['fov_deg']}", "fov_deg")
+        if not 0 < s["fov_deg"] <= MAX_FOV_DEG:
+            raise ConfigError(f"fisheye: fov_deg must be in (0, {MAX_FOV_DEG:g}], got {s['fov_deg']}", "fov_deg")
         if s["f"] <= 0 or s["fx"] < 0 or s["fy"] < 0:
             raise ConfigError("fisheye: f must be positive and fx, fy positive or 0 (= f)", "f")
         # record the focal lengths used, so that dataset.json says them
