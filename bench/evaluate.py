@@ -245,8 +245,11 @@ def _uncertainty_columns(cal, train_obs, heldout_obs, heldout_poses: dict, equiv
     out["param_error_sigmas"] = parameter_error_sigmas(cal.model, cal.params, sigmas, equivalent)
     traces = [heldout_intrinsics_trace(cal, lin, v, heldout_poses[v.view])
               for v in heldout_obs.views if v.view in heldout_poses]
+    # the covariance is scaled by the residuals' noise estimate; the expectation takes the observations' noise
+    # where it is known (the truth: points and images mode), so that both terms carry the same noise
     noise = sigma_axis if np.isfinite(sigma_axis) else lin.sigma_hat_px
-    expected = expected_heldout_rmse_px(noise, [n for n, _ in traces], [t for _, t in traces])
+    scale = (noise / lin.sigma_hat_px) ** 2 if lin.sigma_hat_px > EXACT_FIT_PX else 0.0
+    expected = expected_heldout_rmse_px(noise, [n for n, _ in traces], [t * scale for _, t in traces])
     out["heldout_rmse_expected_px"] = expected
     return out
 

@@ -60,6 +60,9 @@ MIN_CORNERS_PER_VIEW = 4
 #: parameters of a model that no method estimates: the mirror's shape and rim are the hyperboloid's prior
 #: (Jeng and Tsai), never fitted
 NOT_ESTIMATED = {"hyperbolic-noncentral": ("a", "b", "rim_radius")}
+#: parameters that board residuals cannot see (a gauge freedom of the reprojection problem), held in the
+#: linearisation (:func:`free_mask`)
+BOARD_GAUGE = {"hyperbolic-noncentral": ("rz",)}
 
 
 class UncertaintyUnavailable(OmnibenchError):
@@ -114,21 +117,25 @@ class Linearisation:
         return {n: float(np.sqrt(max(s, 0.0))) for n, s in zip(self.free_names, np.diag(self.intrinsics_cov))}
 
 
-def free_mask(cal, fixed=()) -> np.ndarray:
+def free_mask(cal, fixed=(), hold_gauge: bool = True) -> np.ndarray:
     """Which of the model's parameters ``(n,)`` the calibration estimated.
 
     Every parameter except: ``fixed`` (names); those of :data:`NOT_ESTIMATED`;
     a parameter exactly 0 in the result (a method holds it there: the
     distortion a method fixes at 0, the polynomial terms above the degree it
-    chose; a fitted float does not land on 0 exactly); for the non-central
-    hyperboloid the turn ``rz`` about the mirror axis unless the result says it
-    was free (``info["gauge"]`` starting "rz free": its ring marks fixed it).
+    chose; a fitted float does not land on 0 exactly); with ``hold_gauge`` the
+    gauge directions of :data:`BOARD_GAUGE` (the non-central hyperboloid's turn
+    ``rz`` about the mirror axis: the boards cannot see it, a turn of the camera
+    and of every pose together leaves every residual unchanged; jeng-tsai-2008
+    fixes it with the rim ring's marks, a block the re-linearisation does not
+    have). Holding a gauge direction does not change the projection
+    covariance: the mean-frames map absorbs it through the poses.
     """
     model = MODELS.get(cal.model)
     names = model.param_names
     held = set(fixed) | set(NOT_ESTIMATED.get(cal.model, ()))
-    if "rz" in names and not str(cal.info.get("gauge", "")).startswith("rz free"):
-        held.add("rz")
+    if hold_gauge:
+        held |= set(BOARD_GAUGE.get(cal.model, ()))
     vec = cal.param_vector
     return np.array([n not in held and vec[k] != 0.0 for k, n in enumerate(names)])
 
@@ -138,7 +145,7 @@ def count_params(cal, fixed=()) -> int:
     return int(free_mask(cal, fixed).sum()) + 6 * len(cal.T_cam_target)
 
 
-def _problem(cal, views, fixed=()):
+def _problem(cal, views, fixed=(), hold_gauge: bool = True):
     """The reprojection problem at the solution over ``views`` (corners the result can project)."""
     model = MODELS.get(cal.model)
     keep, used = [], []
@@ -150,7 +157,7 @@ def _problem(cal, views, fixed=()):
             used.append(v)
     if not used:
         raise UncertaintyUnavailable("no training view with enough corners the result can project")
-    problem = ReprojectionProblem.from_views(model, used, cal.param_vector, free_mask(cal, fixed),
+    problem = ReprojectionProblem.from_views(model, used, cal.param_vector, free_mask(cal, fixed, hold_gauge),
                                              [cal.T_cam_target[v.view] for v in used], keep=keep)
     return problem, used
 
@@ -167,19 +174,19 @@ def _loss_weights(cal, r, n_corner_rows: int) -> np.ndarray:
     return w
 
 
-def linearise(cal, train_obs, fixed=()) -> Linearisation:
+def linearise(cal, train_obs, fixed=(), hold_gauge: bool = True) -> Linearisation:
     """The covariance of ``cal``'s state at its solution over the training views it was posed in.
 
     train_obs: the :class:`Observations` it was calibrated on (views without
     a pose in ``cal.T_cam_target`` are skipped); fixed: names held (the
-    method's ``fixed_at_zero`` and fixed names; see :func:`free_mask`).
+    method's ``fixed_at_zero`` and fixed names; see :func:`free_mask`, also for ``hold_gauge``).
     Raises :class:`UncertaintyUnavailable` with a reason where no covariance
     exists: no degrees of freedom left (2N <= p), a parameter no residual
     sees, a singular or ill-conditioned ``J^T J`` (a gauge freedom, degenerate
     data; rcond below :data:`MIN_RCOND`).
     """
     views = [v for v in train_obs.views if v.view in cal.T_cam_target]
-    problem, used = _problem(cal, views, fixed)
+    problem, used = _problem(cal, views, fixed, hold_gauge)
     x = problem.x0
     n_corners = len(problem.P)
     p = len(x)

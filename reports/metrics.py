@@ -395,8 +395,8 @@ def expected_heldout_rmse_px(sigma_axis_px: float, corners_per_view, traces_px2)
     re-fitted with the intrinsics held: ``E[SSR_v] = sigma^2 (2 n_v - 6) +
     trace_v``, ``trace_v = trace((I - P_pose) J_int Sigma_int J_int^T)`` (px^2:
     the calibration's own error seen through the part of the view's Jacobian
-    the pose cannot absorb; ``methods/uncertainty.py::heldout_intrinsics_trace``).
-    Views with a NaN trace (cannot be posed) are left out. NaN where none is left.
+    the pose cannot absorb; ``methods/uncertainty.py::heldout_intrinsics_trace``,
+    with ``Sigma_int`` scaled to the same ``sigma``). Views with a NaN trace (cannot be posed) are left out. NaN where none is left.
     """
     n = np.asarray(corners_per_view, dtype=float)
     tr = np.asarray(traces_px2, dtype=float)

@@ -158,11 +158,10 @@ def test_unavailable_cases_give_a_reason():
     # a gauge freedom: the non-central mirror's turn about its axis, free, is not seen by boards
     cal, train = _truth("hyperbolic-noncentral", 6)
     noisy = _noisy(train, SIGMA_PX, np.random.default_rng(1))
-    assert "rz" not in linearise(cal, noisy).free_names  # held by default (the method's gauge)
-    cal.info["gauge"] = "rz free: the ring fixes it"
-    assert free_mask(cal)[MODELS.get(cal.model).param_names.index("rz")]
+    assert "rz" not in linearise(cal, noisy).free_names  # held by default (a gauge of the board residuals)
+    assert free_mask(cal, hold_gauge=False)[MODELS.get(cal.model).param_names.index("rz")]
     with pytest.raises(UncertaintyUnavailable, match="singular.*rz"):
-        linearise(cal, noisy)
+        linearise(cal, noisy, hold_gauge=False)
     # too few corners: one view of 4 corners gives 8 residuals for 5 + 6 unknowns
     cal, train = _truth("ucm", 3)
     v = train.views[0]
