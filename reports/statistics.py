@@ -45,7 +45,9 @@ READING = ("How to read it: each ratio is measured / expected, so 1 is right. Tr
 
 
 def statistics_table(df):
-    """The section's table: one row per main-split run that has any of :data:`NEW_COLUMNS`."""
+    """The section's table: one row per rig x method x observation mode of the main split's successful runs
+    that have any of :data:`NEW_COLUMNS`: the median over its repetitions (``runs``: how many; the note: the
+    first non-empty one)."""
     import pandas as pd
 
     d = main_rows(df)
@@ -53,12 +55,21 @@ def statistics_table(df):
     have = [c for c in NEW_COLUMNS if c in d.columns]
     if not have:
         return None
-    d = d[d[have].notna().any(axis=1)]
-    out = {"rig": list(d["rig"]), "method": list(d["method"]), "obs": list(obs_labels(d))}
-    for col, head in COLUMNS:
-        if col in d.columns:
-            out[head] = list(d[col])
-    return pd.DataFrame(out)
+    d = d[d[have].notna().any(axis=1)].assign(obs=lambda x: list(obs_labels(x)))
+    rows = []
+    for (rig, method, obs), g in d.groupby(["rig", "method", "obs"], sort=False):
+        row = {"rig": rig, "method": method, "obs": obs, "runs": len(g)}
+        for col, head in COLUMNS:
+            if col not in g.columns:
+                continue
+            if col == "uncertainty_note":
+                notes = [n for n in g[col] if isinstance(n, str) and n]
+                row[head] = notes[0] if notes else ""
+            else:
+                row[head] = float(pd.to_numeric(g[col], errors="coerce").median())
+        rows.append(row)
+    return pd.DataFrame(rows, columns=["rig", "method", "obs", "runs"]
+                        + [head for col, head in COLUMNS if col in d.columns])
 
 
 def _map(text):
