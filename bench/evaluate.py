@@ -170,7 +170,7 @@ def evaluate(method, train_obs, heldout_obs, equivalent: dict, rays: dict | None
         return row
     if uncertainty is not None:
         row.update(_uncertainty_columns(cal, train_obs, heldout_obs, heldout_poses, equivalent, rays, sigma_axis,
-                                        fixed, uncertainty))
+                                        fixed, uncertainty, method.extra_residuals(cal, train_obs)))
         row["heldout_rmse_ratio"] = _ratio(row["rmse_heldout_px"], row["heldout_rmse_expected_px"])
     if diff:
         row.update(_halves_diff(method, train_obs, rays, maps))
@@ -202,13 +202,14 @@ def _uncertainty_grid(train_obs, rays: dict | None, step: float) -> np.ndarray:
 
 
 def _uncertainty_columns(cal, train_obs, heldout_obs, heldout_poses: dict, equivalent: dict, rays: dict | None,
-                         sigma_axis: float, fixed, options: dict) -> dict:
+                         sigma_axis: float, fixed, options: dict, extra=()) -> dict:
     """The covariance columns of a row (``uncertainty_*``, ``heldout_rmse_*``, ``param_*``, ``train_poses``).
 
     The calibration is re-linearised at its solution (:func:`~omnibench.methods.uncertainty.linearise`);
     the map is its worst-direction 1-sigma at the median board distance (``rays["depth_m"]``) or, for real
-    images, the median distance of the training poses. An uncertainty that cannot be given leaves NaN columns
-    and says why in ``uncertainty_note``; it never fails the row.
+    images, the median distance of the training poses. ``extra``: the method's other residual blocks
+    (``Method.extra_residuals``: the rim ring), observations of the linearisation too. An uncertainty that
+    cannot be given leaves NaN columns and says why in ``uncertainty_note``; it never fails the row.
     """
     nan = float("nan")
     out = {"noise_sigma_hat_px": nan, "heldout_rmse_expected_px": nan,
@@ -217,7 +218,8 @@ def _uncertainty_columns(cal, train_obs, heldout_obs, heldout_poses: dict, equiv
     if options.get("poses"):
         out["train_poses"] = json.dumps({str(k): np.asarray(T, float).tolist() for k, T in cal.T_cam_target.items()})
     try:
-        lin = linearise(cal, train_obs, fixed)
+        # the method's other residual blocks (the rim ring) are observations too, and fix the boards' gauge
+        lin = linearise(cal, train_obs, fixed, hold_gauge=not extra, extra=extra)
     except UncertaintyUnavailable as e:
         out["uncertainty_note"] = e.reason
         return out

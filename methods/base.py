@@ -132,6 +132,12 @@ class Method:
         command's files)."""
         return ""
 
+    def extra_residuals(self, calibration: "Calibration", observations: Observations) -> tuple:
+        """The residual blocks its fit had beside the boards' reprojection (the least-squares room's
+        ``ExtraResiduals``: e.g. jeng-tsai-2008's rim ring), for the re-linearisation of its result
+        (``methods/uncertainty.py``); default none."""
+        return ()
+
     # -- the shared prologue and epilogue of calibrate ---------------------------------------
     def usable_views(self, observations: Observations, min_points: int):
         """``(views, skipped)``: the views with at least ``min_points`` corners and ``[(view id, reason)]``

@@ -137,6 +137,14 @@ class JengTsai2008(Method):
         return super().skip(priors) or (
             None if kind == "hyperboloid" else f"needs a hyperboloidal mirror_shape, the rig's mirror is a {kind}")
 
+    def extra_residuals(self, calibration: Calibration, observations: Observations) -> tuple:
+        """The rim ring's block where the refinement had it (the ring in ``observations`` and ``rz`` freed by its
+        marks: ``info["gauge"]`` says so), else none."""
+        ring = observations.extra.get(RIM_RING)
+        if ring is None or not str(calibration.info.get("gauge", "")).startswith("rz free"):
+            return ()
+        return (RingResiduals(MODELS.get(self.model), ring),)
+
     def calibrate(self, observations: Observations) -> Calibration:
         t_start = time.perf_counter()
         mirror = _mirror_shape(observations, self.name)

@@ -145,7 +145,7 @@ def count_params(cal, fixed=()) -> int:
     return int(free_mask(cal, fixed).sum()) + 6 * len(cal.T_cam_target)
 
 
-def _problem(cal, views, fixed=(), hold_gauge: bool = True):
+def _problem(cal, views, fixed=(), hold_gauge: bool = True, extra=()):
     """The reprojection problem at the solution over ``views`` (corners the result can project)."""
     model = MODELS.get(cal.model)
     keep, used = [], []
@@ -158,7 +158,7 @@ def _problem(cal, views, fixed=(), hold_gauge: bool = True):
     if not used:
         raise UncertaintyUnavailable("no training view with enough corners the result can project")
     problem = ReprojectionProblem.from_views(model, used, cal.param_vector, free_mask(cal, fixed, hold_gauge),
-                                             [cal.T_cam_target[v.view] for v in used], keep=keep)
+                                             [cal.T_cam_target[v.view] for v in used], keep=keep, extra=tuple(extra))
     return problem, used
 
 
@@ -174,28 +174,32 @@ def _loss_weights(cal, r, n_corner_rows: int) -> np.ndarray:
     return w
 
 
-def linearise(cal, train_obs, fixed=(), hold_gauge: bool = True) -> Linearisation:
+def linearise(cal, train_obs, fixed=(), hold_gauge: bool = True, extra=()) -> Linearisation:
     """The covariance of ``cal``'s state at its solution over the training views it was posed in.
 
     train_obs: the :class:`Observations` it was calibrated on (views without
     a pose in ``cal.T_cam_target`` are skipped); fixed: names held (the
-    method's ``fixed_at_zero`` and fixed names; see :func:`free_mask`, also for ``hold_gauge``).
+    method's ``fixed_at_zero`` and fixed names; see :func:`free_mask`, also for ``hold_gauge``). extra:
+    the residual blocks the method's fit had beside the boards (``Method.extra_residuals``: jeng-tsai-2008's
+    rim ring, whose points carry the same per-axis noise): their rows are observations, in ``J``, the SSR
+    and the degrees of freedom (the model's regularisation rows are in ``J`` only).
     Raises :class:`UncertaintyUnavailable` with a reason where no covariance
     exists: no degrees of freedom left (2N <= p), a parameter no residual
     sees, a singular or ill-conditioned ``J^T J`` (a gauge freedom, degenerate
     data; rcond below :data:`MIN_RCOND`).
     """
     views = [v for v in train_obs.views if v.view in cal.T_cam_target]
-    problem, used = _problem(cal, views, fixed, hold_gauge)
+    problem, used = _problem(cal, views, fixed, hold_gauge, extra)
     x = problem.x0
     n_corners = len(problem.P)
+    n_extra = sum(len(block.residuals(cal.param_vector)) for block in extra)  # observed rows after the priors'
     p = len(x)
-    dof = 2 * n_corners - p
+    dof = 2 * n_corners + n_extra - p
     if dof <= 0:
-        raise UncertaintyUnavailable(f"{n_corners} corners give {2 * n_corners} residuals for {p} unknowns")
+        raise UncertaintyUnavailable(f"{n_corners} corners give {2 * n_corners + n_extra} residuals for {p} unknowns")
     r = problem.residuals(x)
     J = problem.jacobian(x)
-    ssr = float(np.sum(r[: 2 * n_corners] ** 2))
+    ssr = float(np.sum(r[: 2 * n_corners] ** 2) + (np.sum(r[len(r) - n_extra:] ** 2) if n_extra else 0.0))
     free_names = [n for n, f in zip(problem.model.param_names, problem.free) if f]
     names = free_names + [f"view {v.view} {c}" for v in used for c in ("rx", "ry", "rz", "tx", "ty", "tz")]
     JtJ = (J.T @ J).toarray()

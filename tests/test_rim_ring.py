@@ -360,3 +360,31 @@ if __name__ == "__main__":
     warnings.simplefilter("ignore")
     _measure()
     _measure_images()
+
+
+def test_uncertainty_counts_the_ring_as_observations():
+    """jeng-tsai-2008's refinement fits the ring beside the boards: its re-linearisation has the ring's rows
+    (in J, the SSR and the degrees of freedom) and the turn about the axis free, and the ring's information
+    shrinks the predicted projection uncertainty against the boards alone (turn held as their gauge)."""
+    from omnibench.methods.uncertainty import linearise, projection_covariance, worst_sigma
+
+    rig = HYPER(HYPER.examples["strongly-misaligned"])
+    obs = board_observations(rig, 6, seed=2, sigma=0.5)
+    obs.extra[RIM_RING] = ring_observation(rig, sigma=0.5, seed=3)
+    method = METHODS.get("jeng-tsai-2008")()
+    cal = method.calibrate(obs)
+    extra = method.extra_residuals(cal, obs)
+    assert len(extra) == 1 and cal.info["gauge"].startswith("rz free")
+    with_ring = linearise(cal, obs, hold_gauge=False, extra=extra)
+    boards = linearise(cal, obs)
+    assert "rz" in with_ring.free_names and "rz" not in boards.free_names
+    assert with_ring.n_params == boards.n_params + 1
+    n_ring = len(obs.extra[RIM_RING])
+    ssr_boards = boards.sigma_hat_px ** 2 * (2 * boards.n_corners - boards.n_params)
+    ssr_ring = with_ring.sigma_hat_px ** 2 * (2 * with_ring.n_corners + 2 * n_ring - with_ring.n_params)
+    assert ssr_ring > ssr_boards  # the ring's residuals are in the SSR
+    q = rig.valid_region(step=48)
+    s_ring = worst_sigma(projection_covariance(cal, with_ring, q, 1.0))
+    s_boards = worst_sigma(projection_covariance(cal, boards, q, 1.0))
+    ok = np.isfinite(s_ring) & np.isfinite(s_boards)
+    assert ok.mean() > 0.5 and np.median(s_ring[ok] / s_boards[ok]) < 0.95
