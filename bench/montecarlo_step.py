@@ -132,7 +132,9 @@ def aggregate_pair(ref_row, trial_rows: list, mapper, truth=None) -> tuple[dict,
     ok = [r for r in trial_rows if r.get("status") == "ok" and isinstance(r.get("params"), str)]
     row["seeds_ok"] = len(ok)
     if ref_row is None:
-        row["note"] = "no successful reference (sigma 0) row"
+        skipped = [r for r in trial_rows if r.get("status") == "skipped"]
+        row["note"] = (f"skipped: {skipped[0].get('reason', '')}" if skipped and len(skipped) == len(trial_rows)
+                       else "no successful reference (sigma 0) row")
         return row, None
     maps = [(r, _map_of(r)) for r in ok]
     maps = [(r, m) for r, m in maps if m is not None]

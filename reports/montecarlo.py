@@ -69,9 +69,9 @@ def target_line(mc) -> str:
     inside = np.isfinite(ratio) & (ratio >= TARGET[0]) & (ratio <= TARGET[1])
     measured = int(np.isfinite(ratio).sum())
     return (f"{int(inside.sum())} of {measured} measured pairs have a median ratio within "
-            f"{TARGET[0]}-{TARGET[1]}; of the {int((rep & np.isfinite(ratio)).sum())} whose model represents the "
-            f"rig, {int((inside & rep).sum())}" + (f" ({len(mc) - measured} pairs not measured)."
-                                                   if measured < len(mc) else "."))
+            f"{TARGET[0]}-{TARGET[1]}; {int((inside & rep).sum())} of the {int((rep & np.isfinite(ratio)).sum())} "
+            "whose model represents the rig (bias under a tenth of the spread) do"
+            + (f" ({len(mc) - measured} pairs not measured: see their notes)." if measured < len(mc) else "."))
 
 
 def ratio_maps_figure(folder: Path, fig_dir: Path, slug):
@@ -98,7 +98,7 @@ def ratio_maps_figure(folder: Path, fig_dir: Path, slug):
             ax.set_ylim(float(d["image_h"]), 0)
         ratio = np.array(d["ratio"], dtype=float)
         med = np.nanmedian(ratio) if np.isfinite(ratio).any() else math.nan
-        ax.set_title(f"{d['method']} on {d['rig']}\nmedian {med:.3g}, {d['seeds_ok']}/{d['seeds']} seeds", fontsize=7)
+        ax.set_title(f"{d['method']}\non {d['rig']}\nmedian {med:.3g}, {d['seeds_ok']}/{d['seeds']} seeds", fontsize=6)
         ax.set_aspect("equal")
         ax.tick_params(labelsize=6)
     for ax in axes.ravel()[len(docs):]:
