@@ -270,11 +270,9 @@ def plan_tasks(suite, datasets: list[dict], cache: Cache, log) -> list[dict]:
         train, held = split_views(len(ds.views), suite.spec["heldout_fraction"],
                                   derived_seed(suite.spec["seed"], entry.name, rep, "split"))
         for oi, o in enumerate(entry.observations or suite.observations):
-            obs_key, obs, obs_rmse = _cached_observations(suite, d, oi, o, observe_code, cache, log)
+            context = _observed(suite, d, oi, o, rays, observe_code, lib_versions, cache, log)
             for name, (method_config, method, code) in methods.items():
-                ident = _task_identity(suite, d, o, obs, obs_rmse, rays, name, method, len(train))
-                context = {"dataset": d, "obs_index": oi, "obs_mode": o, "obs_key": obs_key, "obs": obs,
-                           "obs_rmse": obs_rmse, "rays": rays, "lib_versions": lib_versions}
+                ident = _task_identity(suite, context, name, method, len(train))
                 tasks += _method_tasks(suite, context, name, method_config, method, code, ident, train, held)
         if rep == 0 and entry.name in {e.name for e in _stage_rigs(suite, "montecarlo")}:
             tasks += _montecarlo_tasks(suite, d, rays, train, held, methods, observe_code, lib_versions, cache, log)
@@ -302,11 +300,9 @@ def _montecarlo_tasks(suite, d: dict, rays, train: list[int], held: list[int], m
     for j in [-1, *range(mc["seeds"])]:
         o = {"mode": "points", "sigma_px": 0.0 if j < 0 else float(mc["sigma_px"])}
         seed = derived_seed(suite.spec["seed"], entry.name, "mc", j)
-        obs_key, obs, obs_rmse = _cached_observations(suite, d, f"mc{j}", o, observe_code, cache, log, seed=seed)
-        context = {"dataset": d, "obs_index": f"mc{j}", "obs_mode": o, "obs_key": obs_key, "obs": obs,
-                   "obs_rmse": obs_rmse, "rays": rays, "lib_versions": lib_versions}
+        context = _observed(suite, d, f"mc{j}", o, rays, observe_code, lib_versions, cache, log, seed=seed)
         for name, (method_config, method, code) in chosen.items():
-            ident = _task_identity(suite, d, o, obs, obs_rmse, rays, name, method, len(train))
+            ident = _task_identity(suite, context, name, method, len(train))
             tasks.append(_task(suite, context, name, method_config, method, code, ident, "montecarlo",
                                len(train), j, train, held, uncertainty=uncertainty,
                                label=f"montecarlo #{j}" if j >= 0 else "montecarlo reference (sigma 0)"))
@@ -322,14 +318,12 @@ def _seeds_tasks(suite, d: dict, rays, methods: dict, observe_code: str, lib_ver
     entry, ds, j = d["entry"], d["dataset"], d["k"]
     o = {"mode": "points", "sigma_px": float(suite.spec["seeds"]["sigma_px"])}
     seed = derived_seed(suite.spec["seed"], entry.name, "seeds", j, "noise")
-    obs_key, obs, obs_rmse = _cached_observations(suite, d, f"seeds{j}", o, observe_code, cache, log, seed=seed)
+    context = _observed(suite, d, f"seeds{j}", o, rays, observe_code, lib_versions, cache, log, seed=seed)
     train, held = split_views(len(ds.views), suite.spec["heldout_fraction"],
                               derived_seed(suite.spec["seed"], entry.name, "seeds", j, "split"))
-    context = {"dataset": d, "obs_index": f"seeds{j}", "obs_mode": o, "obs_key": obs_key, "obs": obs,
-               "obs_rmse": obs_rmse, "rays": rays, "lib_versions": lib_versions}
     tasks = []
     for name, (method_config, method, code) in _stage_methods(suite, "seeds", methods).items():
-        ident = _task_identity(suite, d, o, obs, obs_rmse, rays, name, method, len(train))
+        ident = _task_identity(suite, context, name, method, len(train))
         tasks.append(_task(suite, context, name, method_config, method, code, ident, "seeds", len(train), j,
                            train, held, label="seeds"))
     return tasks
@@ -372,8 +366,20 @@ def _cached_observations(suite, d: dict, oi, o: dict, observe_code: str, cache: 
     return obs_key, obs, obs_rmse
 
 
-def _task_identity(suite, d: dict, o: dict, obs, obs_rmse: float, rays, name: str, method, n_train: int) -> dict:
-    """The columns that say which run a row is (its main split; the splits overwrite theirs)."""
+def _observed(suite, d: dict, oi, o: dict, rays, observe_code: str, lib_versions: dict, cache: Cache, log,
+              seed: int | None = None) -> dict:
+    """The context of dataset ``d``'s tasks in observation mode ``o``: its observations (cached,
+    :func:`_cached_observations`; ``oi`` and ``seed`` as there) with their key and RMS distance to the truth,
+    the dataset, the true rays and the library versions."""
+    obs_key, obs, obs_rmse = _cached_observations(suite, d, oi, o, observe_code, cache, log, seed=seed)
+    return {"dataset": d, "obs_index": oi, "obs_mode": o, "obs_key": obs_key, "obs": obs, "obs_rmse": obs_rmse,
+            "rays": rays, "lib_versions": lib_versions}
+
+
+def _task_identity(suite, context: dict, name: str, method, n_train: int) -> dict:
+    """The columns that say which run a row is (its main split; the splits overwrite theirs), in ``context``
+    (:func:`_observed`)."""
+    d, o, obs, obs_rmse, rays = (context[k] for k in ("dataset", "obs_mode", "obs", "obs_rmse", "rays"))
     entry, ds = d["entry"], d["dataset"]
     sweep = entry.sweep or {}
     return {

@@ -230,10 +230,7 @@ def linearise(cal, train_obs, fixed=(), hold_gauge: bool = True, extra=()) -> Li
 def _points_at_range(cal, q, range_m):
     """Camera-frame points ``(M, 3)`` at ``range_m`` along ``cal``'s rays of pixels ``q``, validity ``(M,)``."""
     q = np.asarray(q, dtype=float).reshape(-1, 2)
-    if hasattr(cal, "rays"):
-        o, d, ok = cal.rays(q)
-    else:
-        o, d, ok = MODELS.get(cal.model).unproject_rays(cal.param_vector, q)
+    o, d, ok = cal.rays(q)
     p = np.asarray(o, float) + range_m * np.asarray(d, float)
     return p, np.asarray(ok, bool) & np.all(np.isfinite(p), axis=-1)
 

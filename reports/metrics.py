@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from omnibench.conventions import normalize
 from omnibench.registry import Registry
 
 
@@ -55,6 +56,7 @@ _metric("c_err_px", "px", "|(cx, cy) - (cx_true, cy_true)|, Euclidean, against t
 _metric("obs_rmse_px", "px", "RMS distance of the observed corners to q_true: the noise in points mode, the detector's error in images mode")
 _metric("views_used", "views", "training views the method actually used (OpenCV omnidir drops some)")
 _metric("time_s", "s", "wall time of calibrate()")
+_metric("failure_stage", "text", "where a run failed, \"\" when ok (omnibench/errors.py FAILURE_STAGES): data (too few usable views or corners, or not the data the method needs), initialisation (its start: linear estimate, focal scan, start poses), optimisation (the refinement, or the default of a method that does not say), sanity (the runner's sanity gate), timeout, error, skipped")
 _metric("cpu_s", "s", "CPU time (user + system) of the whole calibration task's process: calibrate() and the evaluation")
 
 
@@ -122,11 +124,6 @@ def _acos_angles_deg(dirs: np.ndarray, targets: np.ndarray) -> np.ndarray:
     """Angles (deg) between unit vectors, ``acos`` of the clipped dot product: the earlier metric's arithmetic,
     kept for the central calibrations' median-depth columns so that their numbers stay the same to the bit."""
     return np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", dirs, targets), -1.0, 1.0)))
-
-
-def _unit(x: np.ndarray) -> np.ndarray:
-    """Rows of ``x (N, 3)`` scaled to unit length."""
-    return x / np.linalg.norm(x, axis=-1, keepdims=True)
 
 
 def ray_angle_errors(calibration, rays: dict, per_pixel: bool = False) -> dict:
@@ -203,14 +200,14 @@ def ray_angle_errors(calibration, rays: dict, per_pixel: bool = False) -> dict:
             if rays["central"]:  # v is d: every true ray passes through the viewpoint
                 return ang
             o_t, d_t = rays["o"][valid], rays["d"][valid]
-            return _acos_angles_deg(dirs, _unit(o_t + D * d_t - rays["centre"]))
+            return _acos_angles_deg(dirs, normalize(o_t + D * d_t - rays["centre"]))
     else:
         o_t, d_t = rays["o"][valid], rays["d"][valid]
         R = _aligning_rotation(a, d_t)
         dirs, origins = a @ R.T, o_c[valid] @ R.T
 
         def at(D: float) -> np.ndarray:
-            return _angles_deg(dirs, _unit(o_t + D * d_t - origins))
+            return _angles_deg(dirs, normalize(o_t + D * d_t - origins))
 
         ang = at(float(rays["depth_m"]))
     by_depth = [float(ang.mean()) if D == rays["depth_m"] else float(at(D).mean()) for D in depths]
@@ -221,7 +218,6 @@ def ray_angle_errors(calibration, rays: dict, per_pixel: bool = False) -> dict:
         full[valid] = ang
         out["angles_deg"] = full
     return out
-
 
 
 def projection_diff(cal_a, cal_b, q: np.ndarray) -> dict:
@@ -241,14 +237,21 @@ def projection_diff(cal_a, cal_b, q: np.ndarray) -> dict:
     ok = ok_a & ok_b & np.all(np.isfinite(va), -1) & np.all(np.isfinite(vb), -1)
     diff = np.full(len(q), np.nan)
     if ok.sum() >= 3:
-        U, _, Vt = np.linalg.svd(vb[ok].T @ va[ok])
-        R = U @ Vt
+        R = _aligning_rotation(va[ok], vb[ok])
         qb, okp = cal_b.project(va @ R.T)
         good = ok & okp
         diff[good] = np.linalg.norm(qb[good] - q[good], axis=-1)
     finite = diff[np.isfinite(diff)]
     return {"projection_diff_px": float(finite.mean()) if finite.size else float("nan"),
             "projection_diff_max_px": float(finite.max()) if finite.size else float("nan"), "diff_px": diff}
+
+
+def _family_block(model: str, equivalent: dict) -> dict | None:
+    """The rig's equivalent block of ``model``'s ``family`` (declared in the model's file), or None."""
+    from omnibench.methods.models import MODELS
+
+    key = MODELS.get(model).family
+    return equivalent.get(key) if key else None
 
 
 def parameter_errors(model: str, params: dict, equivalent: dict) -> dict[str, float]:
@@ -266,10 +269,7 @@ def parameter_errors(model: str, params: dict, equivalent: dict) -> dict[str, fl
            "c_err_px": float("nan")}
     if not equivalent:
         return out
-    from omnibench.methods.models import MODELS
-
-    key = MODELS.get(model).family
-    ref = equivalent.get(key) if key else None
+    ref = _family_block(model, equivalent)
     anyref = ref or next(iter(equivalent.values()))
     out["c_err_px"] = float(np.hypot(params["cx"] - anyref["cx"], params["cy"] - anyref["cy"]))
     if ref:
@@ -314,8 +314,8 @@ def truth_projection_bias(calibration, q: np.ndarray, o_true: np.ndarray, d_true
     out), the true point of each pixel is where its ray is ``range_m`` metres
     from the rays' centre ``c`` (the point nearest all of them, least squares:
     the viewpoint of a central rig, see ``renderers/truth.py``). The
-    calibration's rays (``Calibration.rays`` where the class has it, else
-    origin 0 and ``unproject``) give its own points at ``range_m`` from its
+    calibration's rays (``Calibration.rays``: origin 0 for a central model)
+    give its own points at ``range_m`` from its
     centre ``c_cal``. The true points are turned into the calibration's frame
     about the centres by the orthogonal matrix ``R`` that best aligns
     ``P - c`` with ``P_cal - c_cal`` (Procrustes, as :func:`ray_angle_errors`;
@@ -331,12 +331,8 @@ def truth_projection_bias(calibration, q: np.ndarray, o_true: np.ndarray, d_true
     d_true = np.asarray(d_true, float)
     with np.errstate(invalid="ignore", divide="ignore"):
         d_true = d_true / np.linalg.norm(d_true, axis=-1, keepdims=True)
-    if hasattr(calibration, "rays"):
-        o_cal, d_cal, ok = calibration.rays(q)
-        o_cal = np.asarray(o_cal, float)
-    else:
-        d_cal, ok = calibration.unproject(q)
-        o_cal = np.zeros_like(d_cal)
+    o_cal, d_cal, ok = calibration.rays(q)
+    o_cal = np.asarray(o_cal, float)
     ok = (ok & np.all(np.isfinite(d_cal), -1) & np.all(np.isfinite(o_cal), -1)
           & np.all(np.isfinite(o_true), -1) & np.all(np.isfinite(d_true), -1))
     out = np.full(len(q), np.nan)
@@ -347,8 +343,7 @@ def truth_projection_bias(calibration, q: np.ndarray, o_true: np.ndarray, d_true
         B = _points_at_range(o_cal, d_cal, c_cal, range_m) - c_cal
         ok &= np.all(np.isfinite(A), -1) & np.all(np.isfinite(B), -1)
         if ok.sum() >= 3:
-            U, _, Vt = np.linalg.svd(B[ok].T @ A[ok])
-            R = U @ Vt
+            R = _aligning_rotation(A[ok], B[ok])
             q_hat, okp = calibration.project(A @ R.T + c_cal)
             good = ok & okp & np.all(np.isfinite(q_hat), -1)
             out[good] = np.linalg.norm(q_hat[good] - q[good], axis=-1)
@@ -416,12 +411,7 @@ def parameter_error_sigmas(model: str, params: dict, sigmas: dict, equivalent: d
     errors are what its covariance predicts scores about 1 (the Cramer-Rao
     check); NaN where nothing compares.
     """
-    if not equivalent:
-        return float("nan")
-    from omnibench.methods.models import MODELS
-
-    key = MODELS.get(model).family
-    ref = equivalent.get(key) if key else None
+    ref = _family_block(model, equivalent) if equivalent else None
     if not ref:
         return float("nan")
     z = []
@@ -432,4 +422,3 @@ def parameter_error_sigmas(model: str, params: dict, sigmas: dict, equivalent: d
         err = abs(abs(params[name]) - abs(true)) if name in ("fx", "fy") else abs(params[name] - true)
         z.append(err / s)
     return float(np.sqrt(np.mean(np.square(z)))) if z else float("nan")
-_metric("failure_stage", "text", "where a run failed, \"\" when ok (omnibench/errors.py FAILURE_STAGES): data (too few usable views or corners, or not the data the method needs), initialisation (its start: linear estimate, focal scan, start poses), optimisation (the refinement, or the default of a method that does not say), sanity (the runner's sanity gate), timeout, error, skipped")
