@@ -118,6 +118,29 @@ def _cmd_check(args) -> int:
     return 0
 
 
+def _cmd_detectors(args) -> int:
+    from omnibench.bench.detectors_step import run_detectors
+    from omnibench.bench.suite import load_suite
+    from omnibench.reports.detectors import write_detectors_report
+
+    suite = load_suite(args.suite)  # fully validated before anything is written
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    with open(out / "detectors.log", "a", buffering=1) as f:
+        def log(msg: str) -> None:
+            f.write(time.strftime("%H:%M:%S ") + msg + "\n")
+            if not args.quiet:
+                print(msg, file=sys.stderr, flush=True)
+
+        table = run_detectors(suite, out, log, jobs=args.jobs)
+    report = write_detectors_report(out)
+    print(f"{len(table)} detector rows in {time.perf_counter() - t0:.1f} s")
+    print(f"results: {out / 'detectors.csv'}")
+    print(f"report: {report}")
+    return 0
+
+
 def _cmd_perf(args) -> int:
     from omnibench.bench.perf import main as perf_main
 
@@ -193,7 +216,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = p.add_subparsers(dest="command", required=True)
     for add in (_add_render_parser, _add_run_parser, _add_baseline_parser, _add_check_parser, _add_perf_parser,
-                _add_report_parser, _add_listing_parsers, _add_room_parsers):
+                _add_report_parser, _add_listing_parsers, _add_detectors_parser, _add_room_parsers):
         add(sub)
     return p
 
@@ -249,6 +272,20 @@ def _add_check_parser(sub) -> None:
                    "(to prove that a refactoring changed no number)")
     _add_check_options(r)
     r.set_defaults(func=_cmd_check)
+
+
+def _add_detectors_parser(sub) -> None:
+    r = sub.add_parser("detectors", help="benchmark the corner detectors of a suite's [suite.detectors] stage",
+                       description="Render the stage's rigs and targets at every realism level (blur and noise "
+                       "sweeps), run every corner detector variant on every image, compare with q_true by ray "
+                       "angle from the rig's axis; write OUT/detectors.csv (+ .parquet), OUT/detectors_real.csv "
+                       "(the real sets) and OUT/detectors/report.md with its figures. Runs no calibration.")
+    r.add_argument("suite", help="suite file with a [suite.detectors] table, e.g. bench/suites/detectors.toml")
+    r.add_argument("--out", required=True, help="output folder")
+    r.add_argument("--jobs", type=int, default=None, help="accepted for symmetry with run; the stage runs in one "
+                   "process")
+    r.add_argument("--quiet", action="store_true", help="no progress lines (OUT/detectors.log is still written)")
+    r.set_defaults(func=_cmd_detectors)
 
 
 def _add_perf_parser(sub) -> None:

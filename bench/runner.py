@@ -195,12 +195,15 @@ def _stage_rigs(suite, stage: str) -> list:
 
 def _dataset(suite, entry, link: Path, seed: int, images: bool, cache: Cache, codes: dict, log, label: str):
     """``(dataset, key)``: the dataset of ``entry`` drawn from ``seed``, from the cache or rendered, as ``link``."""
+    from omnibench.renderers.poses import pose_identity
     from omnibench.renderers.render import render_dataset
     from omnibench.renderers.targets import load_target
 
     s = suite.spec
     target = load_target(entry.target or suite.target)
-    k = _dataset_key(entry, target, s, suite.pose, seed, images, codes)
+    pose = entry.pose if entry.pose is not None else suite.pose  # the rig's own [rigs.pose] merged, or the suite's
+    # without partial views the key holds the pose table as it was before them (pose_identity)
+    k = _dataset_key(entry, target, s, pose_identity(pose), seed, images, codes)
     folder = cache.dataset_dir(k) or link
     if link.is_symlink():  # a run folder of an older version linked its datasets into the cache
         link.unlink()
@@ -211,7 +214,7 @@ def _dataset(suite, entry, link: Path, seed: int, images: bool, cache: Cache, co
         t0 = time.perf_counter()
         render = lambda where: render_dataset(  # noqa: E731
             entry.rig, target, s["views"], seed, where, spp=s["spp"], images=images,
-            pose=suite.pose, realism=s["render"])
+            pose=pose, realism=s["render"])
         try:
             render(folder)
         except OSError as e:
@@ -697,6 +700,10 @@ def _write_table(run: dict, out_dir: Path, tasks: list[dict], rows: dict[str, di
         from .montecarlo_step import run_montecarlo
 
         run_montecarlo(suite, df, out_dir, log)
+    if suite.spec.get("detectors", {}).get("enabled"):  # issue 16: the detector benchmark on its own renders
+        from .detectors_step import run_detectors
+
+        run_detectors(suite, out_dir, log)
     log(f"done: {len(df)} rows, {stats['calibrations_run']} calibrations run, wall {stats['wall_s']:.1f} s; "
         f"cache hits {cache.hits}, misses {cache.misses}")
     return df

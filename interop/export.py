@@ -2,9 +2,13 @@
 
 - :func:`export_kalibr`: ``OUT/cam0/<timestamp ns>.png`` (the folder layout
   ``kalibr_bagcreater --folder OUT`` turns into a bag, one image per second)
-  and ``OUT/target.yaml``, a Kalibr ``checkerboard`` target (``targetCols`` /
-  ``targetRows``: inner corners; spacings in metres). Kalibr's other target,
-  ``aprilgrid``, has no omnibench counterpart: only chessboards are written.
+  and ``OUT/target.yaml``, Kalibr's target: ``checkerboard`` (``targetCols`` /
+  ``targetRows``: inner corners; spacings in metres) or ``aprilgrid``
+  (``tagCols``, ``tagRows``, ``tagSize``, ``tagSpacing``;
+  :func:`omnibench.renderers.targets.kalibr_target`). An AprilGrid's point ids
+  are Kalibr's own, so its export also writes ``OUT/corners.csv`` (the
+  corners by point id, as :func:`export_corners_csv`), which a Kalibr run's
+  detections can be compared with.
 - :func:`export_ocamcalib`: ``OUT/img1.bmp ...`` (OCamCalib asks for a
   basename and one of its image formats, of which BMP is the lossless one
   every MATLAB reads), ``OUT/board.txt`` (the answers OCamCalib's
@@ -16,7 +20,9 @@
   OUT/corners.json`` reads the same corners back.
 - :func:`export_corners_csv`: ``corners.csv``, one row per observed corner:
   ``view, image, point_id, col, row, x_m, y_m, z_m, u_px, v_px`` (OpenCV
-  pixel centres, metres).
+  pixel centres, metres; ``col``, ``row``: the point's place in its grid, for
+  an AprilGrid Kalibr's ``2 tagCols x 2 tagRows`` grid of tag corners, for a
+  ChArUco board its inner corners).
 
 Which corners (CSV, OCamCalib): ``q_obs`` by default; ``q_true`` (synthetic
 sets), ``q_toolbox`` or ``q_detected`` on request.
@@ -47,6 +53,17 @@ def _chessboard(ds: Dataset) -> tuple[int, int, float]:
         raise ConfigError(f"{ds.root}: target kind {t.get('kind')!r}; only chessboards are exported")
     cols, rows = (int(x) for x in t["inner_corners"])
     return cols, rows, float(t["square_m"])
+
+
+def _grid_cols(ds: Dataset) -> int:
+    """Points per row of the target's point grid (chessboard, aprilgrid, charuco), for col / row columns."""
+    t = ds.meta["target"]
+    kind = t.get("kind", "chessboard")
+    if kind == "aprilgrid":
+        return 2 * int(t["tags"][0])
+    if kind == "charuco":
+        return int(t["squares"][0]) - 1
+    return _chessboard(ds)[0]
 
 
 def view_corners(ds: Dataset, source: str = "q_obs") -> list[np.ndarray | None]:
@@ -82,12 +99,14 @@ def _read_gray(ds: Dataset, v):
 
 
 def export_kalibr(dataset, out) -> Path:
-    """Kalibr's folder layout and checkerboard target (module docstring); returns ``OUT/target.yaml``."""
+    """Kalibr's folder layout and target (module docstring); returns ``OUT/target.yaml``."""
     import cv2
     import yaml
 
+    from omnibench.renderers.targets import kalibr_target
+
     ds = _dataset(dataset)
-    cols, rows, square = _chessboard(ds)
+    target = kalibr_target(ds.meta["target"])
     out = Path(out)
     (out / "cam0").mkdir(parents=True, exist_ok=True)
     names = {}
@@ -99,10 +118,10 @@ def export_kalibr(dataset, out) -> Path:
         names[f"{stamp}.png"] = v.index
     if not names:
         raise ConfigError(f"{ds.root}: no images to export (a points-only dataset)")
-    target = {"target_type": "checkerboard", "targetCols": cols, "targetRows": rows,
-              "rowSpacingMeters": square, "colSpacingMeters": square}
     (out / "target.yaml").write_text(yaml.safe_dump(target, sort_keys=False))
     (out / "views.json").write_text(json.dumps({"image_to_view": names}, indent=1))
+    if target["target_type"] == "aprilgrid" and any(q is not None for q in view_corners(ds, default_source(ds))):
+        export_corners_csv(ds, out / "corners.csv")
     return out / "target.yaml"
 
 
@@ -162,7 +181,7 @@ def export_ocamcalib(dataset, out, source: str | None = None) -> Path:
 def export_corners_csv(dataset, out_file, source: str | None = None) -> Path:
     """``corners.csv``: one row per observed corner (module docstring); returns its path."""
     ds = _dataset(dataset)
-    cols, _, _ = _chessboard(ds)
+    cols = _grid_cols(ds)
     source = source or default_source(ds)
     pts = ds.points
     out_file = Path(out_file)
@@ -217,36 +236,41 @@ def write_observations_folder(observations, folder) -> Path:
     ``FOLDER/dataset.json`` (``omnibench.dataset/1``, ``"real": true``,
     ``q_obs`` per view, view indices kept in ``views[i].view``),
     ``FOLDER/corners.csv`` (:func:`export_corners_csv`), ``FOLDER/target.yaml``
-    (Kalibr checkerboard) and ``FOLDER/corners.json`` (toolbox layout, as
-    :func:`export_ocamcalib` writes it). No images: a method sees corners only.
-    Returns ``FOLDER/dataset.json``.
+    (Kalibr's target: checkerboard or aprilgrid; none for a ChArUco board,
+    which Kalibr does not read) and, for chessboards, ``FOLDER/corners.json``
+    (toolbox layout, as :func:`export_ocamcalib` writes it). No images: a
+    method sees corners only. Any planar target of
+    :mod:`omnibench.renderers.targets` whose points the observations match;
+    a corner cube or circle grid is refused. Returns ``FOLDER/dataset.json``.
     """
     import yaml
 
     from omnibench.dataset import SCHEMA
+    from omnibench.renderers.targets import kalibr_target, load_target
 
-    from .ingest import dumps_compact, target_points
+    from .ingest import dumps_compact
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    t = observations.target
-    if t.get("kind", "chessboard") != "chessboard":
-        raise ConfigError(f"target kind {t.get('kind')!r}; only chessboards are exported")
-    cols, rows = (int(x) for x in t["inner_corners"])
-    square = float(t["square_m"])
-    pts = target_points(cols, rows, square)
+    t = {k: v for k, v in observations.target.items() if k != "points"}
+    kind = t.get("kind", "chessboard")
+    if kind not in ("chessboard", "aprilgrid", "charuco"):
+        raise ConfigError(f"target kind {kind!r}; only chessboards, AprilGrids and ChArUco boards are exported")
+    target = load_target(t)
+    pts = target.points
+    cols = {"aprilgrid": 2 * int(t.get("tags", [0])[0]), "charuco": int(t.get("squares", [1])[0]) - 1}.get(
+        kind, int(t.get("inner_corners", [0])[0]))
     views = []
     for v in observations.views:
         if np.any(v.point_ids >= len(pts)) or not np.allclose(pts[v.point_ids], v.object_points, atol=1e-9):
-            raise ConfigError(f"view {v.view}: object points are not the {cols}x{rows} chessboard's")
+            raise ConfigError(f"view {v.view}: object points are not the {kind} target's")
         q = [None] * len(pts)
         for pid, (u, w) in zip(v.point_ids, v.image_points):
             q[int(pid)] = [float(u), float(w)]
         views.append({"view": int(v.view), "q_obs": q})
     doc = {"schema": SCHEMA, "real": True, "rig": {"kind": "observations", "mode": observations.mode},
            "central": None, "image_size": [int(x) for x in observations.image_size],
-           "target": {"kind": "chessboard", "inner_corners": [cols, rows], "square_m": square,
-                      "points": pts.tolist()},
+           "target": {**target.spec, "points": pts.tolist()},
            "views": views}
     (folder / "dataset.json").write_text(dumps_compact(doc))
     ds = load_dataset(folder)
@@ -258,9 +282,12 @@ def write_observations_folder(observations, folder) -> Path:
             for pid, (x, y, z), (u, vv) in zip(v.point_ids, v.object_points, v.image_points):
                 w.writerow([v.view, "", int(pid), int(pid % cols), int(pid // cols), repr(float(x)), repr(float(y)),
                             repr(float(z)), repr(float(u)), repr(float(vv))])
-    target = {"target_type": "checkerboard", "targetCols": cols, "targetRows": rows,
-              "rowSpacingMeters": square, "colSpacingMeters": square}
-    (folder / "target.yaml").write_text(yaml.safe_dump(target, sort_keys=False))
+    if kind != "charuco":
+        (folder / "target.yaml").write_text(yaml.safe_dump(kalibr_target(target.spec), sort_keys=False))
+    if kind != "chessboard":
+        return folder / "dataset.json"
+    rows = int(t["inner_corners"][1])
+    square = float(t["square_m"])
     order = [r * cols + c for c in range(cols) for r in range(rows)]
     tb_views = []
     for v, raw in zip(ds.views, doc["views"]):

@@ -21,7 +21,10 @@ The closed form (``gasparini-2009-linear``):
    circular points ``(1, +-i, 0)`` lie on the sphere, so their image is one
    point, on ``omega``: ``v_sym(omega)^T D (h1 - h3 +- i h2) = 0`` (``h_k`` the
    columns of ``H_cata``, ``D`` the off-diagonal doubling), two real
-   equations per view, at least 3 views. For ``xi = 1`` (paracatadioptric,
+   equations per view, at least 3 views (where that ``omega`` is not definite and
+   the views differ in corner counts, partly hidden boards, the views with the
+   fewest corners are left out of this step, ``info["linear"]["iac_views"]``).
+   For ``xi = 1`` (paracatadioptric,
    sec. 5) ``H_cata`` has rank 5 and ``omega`` spans its left null space,
    ``v_sym(omega)^T D H_cata = 0``, so that one view suffices
    (``iac="para-null-space"``). ``K`` follows by Cholesky.
@@ -244,11 +247,14 @@ def linear_calibration(views, image_size, iac: str = "auto"):
         conds.append(cond)
     if iac == "auto":
         iac = "circular-points" if len(views) >= 3 else "para-null-space"
+    iac_views = None  # the views of the circular points' step, where not all (views of partly hidden boards)
     if iac == "circular-points":
         if len(views) < 3:
             raise CalibrationFailed(f"gasparini: the IAC from circular points needs 3 views, got {len(views)}",
                                     stage="data")
         omega = iac_from_circular_points(Hs)
+        if calibration_matrix(omega) is None:
+            omega, iac_views = _iac_from_fuller_views(Hs, views, omega)
     elif iac == "para-null-space":
         omega = iac_from_null_space(Hs)
     else:
@@ -261,7 +267,33 @@ def linear_calibration(views, image_size, iac: str = "auto"):
         errors.append(e)
     info = {"iac": iac, "skew": float(K[0, 1]), "xi2_per_view": xi2.tolist(),
             "dlt_singular_ratio": conds, "rmse_px_per_view": errors}
+    if iac == "circular-points" and iac_views is not None:
+        info["iac_views"] = iac_views
     return params, poses, info
+
+
+def _iac_from_fuller_views(Hs, views, omega):
+    """The IAC from the views with the most corners, where that of every view is not definite.
+
+    Views of partly hidden boards (fewer corners, a smaller patch of the
+    image) give the noisiest ``H_cata``; one of them can tip the circular
+    points' least squares into an indefinite ``omega``. Then the views with
+    the fewest corners are left out of this step one at a time (every view is
+    still decomposed and refined), down to 3 views. Returns ``(omega, the ids
+    of the views it used)``, or the all-view ``omega`` and None where the
+    views have equal corner counts (full boards: nothing to leave out) or no
+    subset gives a definite one (and for points off the board plane z = 0).
+    """
+    counts = np.array([len(v) for v in views])
+    if counts.min() == counts.max() or any(np.any(v.object_points[:, 2] != 0) for v in views):
+        return omega, None  # full boards, or no board at all (a 3D target's points: no H_cata to trust)
+    order = np.argsort(-counts, kind="stable")
+    for k in range(len(views) - 1, 2, -1):
+        keep = sorted(order[:k].tolist())
+        candidate = iac_from_circular_points([Hs[i] for i in keep])
+        if calibration_matrix(candidate) is not None:
+            return candidate, [views[i].view for i in keep]
+    return omega, None
 
 
 # -- the refinement cascade ------------------------------------------------------------

@@ -55,6 +55,13 @@ What this implements, and how it departs from the paper:
   (0.5 px on the ``jeng-tsai-2008`` rig, 8 views: boards only end 3.5 mm /
   11.2 deg / 127 px from the truth, boards + ring 0.39 mm / 0.18 deg / 4 px;
   the paper's own calibration used the ring alone, with no boards at all).
+- **Partial views** (issue 16, not in the paper): where the views differ in
+  corner counts (boards cut by the rim) and the rim-ring result's boards
+  reproject worse than ``RING_RESULT_FACTOR`` times the central fit's
+  training RMSE, ``"auto"`` falls back to the central start (the reason in
+  ``info["start"]``), and a corner that the boards' refinement puts just
+  outside the rim is left out and the refinement repeated
+  (``info["corners_left_out"]``); views of full boards do neither.
 - **Back-projection** (sec. 4, eqs. 13-28): the paper's analytic formulas,
   transcribed in :mod:`omnibench.methods.jeng_tsai.back_projection` (two
   typos fixed, the root choices it leaves open made); the model's own
@@ -77,7 +84,7 @@ import time
 import numpy as np
 
 from omnibench.errors import CalibrationFailed, ConfigError
-from omnibench.observations import RIM_RING, Observations
+from omnibench.observations import RIM_RING, Observations, ViewObservation
 
 from . import METHODS
 from .base import Calibration, Method
@@ -86,6 +93,8 @@ from .jeng_tsai.ring import ring_gauge
 from .jeng_tsai.ring_problem import RingResiduals
 from .jeng_tsai.ring_start import RingStartFailed, pose_views, ring_start
 from .lsq import refine
+from .lsq.problem import ReprojectionProblem
+from .lsq.solvers import solve
 from .models import MODELS
 
 _MIN_POINTS_PER_VIEW = 12
@@ -98,6 +107,9 @@ _REFINED = ("fx", "fy", "cx", "cy", "rx", "ry", "tx", "ty", "tz")
 # rows MINPACK's dense QR steps
 REFINE_SOLVER = "schur-lm"
 RING_REFINE_SOLVER = "minpack-lm"
+#: views of different corner counts: the rim-ring result is kept while its boards' RMS (px) is within this
+#: factor of the central fit's training RMSE, else the central start is used (``_worse_than_central``)
+RING_RESULT_FACTOR = 3.0
 
 
 def _mirror_shape(observations: Observations, method: str) -> tuple[float, float, float]:
@@ -208,14 +220,71 @@ class JengTsai2008(Method):
                                         stage="initialisation") from None
             info["ring_start_failed"] = e.reason
             return None, None
+        gauge = info["gauge"]
         try:
-            return self._refine(cls, views, params, free, poses, observations.extra.get(RIM_RING), info)
+            params, poses = self._refine(cls, views, params, free, poses, observations.extra.get(RIM_RING), info)
         except CalibrationFailed as e:
             if self.start == "rim-ring":
                 raise
             info["ring_start_failed"] = f"the refinement from the rim-ring start failed ({e})"
             info.pop("stages", None)
             return None, None
+        worse = self._worse_than_central(cls, views, params, poses, central_params, info)
+        if worse and self.start == "auto":
+            info["ring_start_failed"] = worse
+            info["gauge"] = gauge
+            for k in ("stages", "ring_rms_px", "ring_gauge"):
+                info.pop(k, None)
+            return None, None
+        return params, poses
+
+    def _refine_partial(self, cls, views, params, free, poses, info):
+        """The boards' refinement where the views differ in corner counts (boards cut by the mirror's rim).
+
+        A corner seen just inside the rim can fall just outside the model's rim
+        at the solution (noise moves its board); such corners are left out and
+        the refinement repeated from there (``info["corners_left_out"]``: per
+        view, how many), instead of failing the calibration.
+        """
+        problem = ReprojectionProblem.from_views(cls, views, params, free, poses)
+        x = solve(problem, REFINE_SOLVER, "exact reflection", info, self.name, max_nfev=self.max_nfev)
+        inside = problem.valid(x)
+        if inside.all():
+            return problem.solution(x)
+        keep = np.split(inside, np.cumsum([len(v) for v in views])[:-1])
+        info["corners_left_out"] = {v.view: int((~k).sum()) for v, k in zip(views, keep) if not k.all()}
+        kept = [ViewObservation(v.view, v.object_points[k], v.image_points[k], v.point_ids[k])
+                for v, k in zip(views, keep)]
+        params, poses = problem.solution(x)
+        return refine(cls, kept, params, free, poses, "exact reflection, corners outside the rim left out", info,
+                      self.name, REFINE_SOLVER, max_nfev=self.max_nfev)
+
+    @staticmethod
+    def _worse_than_central(cls, views, params, poses, central_params, info) -> str | None:
+        """Why the rim-ring result is dropped for the central start, or None (kept).
+
+        Only with views of different corner counts (partly hidden boards,
+        issue 16): a board cut by the mirror's rim has corners at the rim,
+        which a start off by a little puts outside the model's domain; its
+        pose then stays in a wrong minimum (measured: one such board at 569 px,
+        190 px RMS over the boards, where the central start ends at 0.6 px).
+        Kept where its boards' RMS is within ``RING_RESULT_FACTOR`` of the
+        central fit's training RMSE. Views of equal counts (full boards): always kept.
+        """
+        if central_params is None or len({len(v) for v in views}) == 1:
+            return None
+        cal = Calibration(method="", model=cls.name, params=cls.params_to_dict(params))
+        sq = []
+        for v, T in zip(views, poses):
+            q, ok = cal.project(v.object_points @ T[:3, :3].T + T[:3, 3])
+            sq.append(np.where(ok, np.sum((q - v.image_points) ** 2, axis=1), np.inf))
+        rms = float(np.sqrt(np.mean(np.concatenate(sq))))
+        limit = RING_RESULT_FACTOR * info["central_fit"]["rmse_train_px"]
+        if rms <= limit:
+            return None
+        return (f"the refinement from the rim-ring start ended at {rms:.3g} px RMS over the boards, above "
+                f"{RING_RESULT_FACTOR:g} x the central fit's {info['central_fit']['rmse_train_px']:.3g} px "
+                "(views of partly hidden boards)")
 
     def _refine(self, cls, views, params, free, poses, ring, info):
         """The second stage: the boards through the exact reflection (and the ring, if asked and given)."""
@@ -227,8 +296,11 @@ class JengTsai2008(Method):
             info["gauge"] = "rz free: the ring's marks fix the turn about the mirror axis"
             info["ring_rms_px"] = float(np.sqrt(np.mean(ring_rows.residuals(params) ** 2)))
             return params, poses
-        params, poses = refine(cls, views, params, free, poses, "exact reflection", info, self.name, REFINE_SOLVER,
-                               max_nfev=self.max_nfev)
+        if len({len(v) for v in views}) == 1:
+            params, poses = refine(cls, views, params, free, poses, "exact reflection", info, self.name,
+                                   REFINE_SOLVER, max_nfev=self.max_nfev)
+        else:
+            params, poses = self._refine_partial(cls, views, params, free, poses, info)
         if ring is not None:  # the one angle the boards do not see, from the ring again
             params, poses, info["ring_gauge"] = ring_gauge(cls, params, poses, ring)
             info["gauge"] = "rz held in the refinement, then turned to fit the ring (ring_gauge)"

@@ -15,8 +15,15 @@ the knot grid of our ``splined`` model is that model, which re-implements
 mrcal's projection exactly (``tests/test_mrcal.py`` compares them through
 the worker), so project/unproject need no mrcal afterwards.
 
-Where mrcal is missing, or the target is not a full chessboard grid, the
-method raises CalibrationFailed with that reason.
+Its board model is a regular grid of points: the method needs the
+``grid_target`` prior (:func:`omnibench.observe.target_priors`: the target's
+points are ``(col, row) * spacing`` row by row, as a chessboard's or a
+ChArUco board's inner corners; an AprilGrid's tag corners are not), so the
+runner skips it with that reason elsewhere. Corners a view does not show
+(partly hidden boards, issue 16) get weight -1 in mrcal's board array, as
+mrcal marks missing corners; views with fewer than 6 corners are left out
+(``info["views_dropped"]``). Where mrcal is missing the method is skipped;
+where its worker fails it raises CalibrationFailed with that reason.
 """
 
 from __future__ import annotations
@@ -71,23 +78,27 @@ def mrcal_missing() -> str | None:
 
 
 def board_grid(observations: Observations):
-    """Observations as mrcal's board array ``(Nviews, rows, cols, 3)``, and the views used."""
-    t = observations.target
-    if t.get("kind") != "chessboard" or "inner_corners" not in t or "square_m" not in t:
-        raise CalibrationFailed(f"mrcal: needs a chessboard target, got {t}", stage="data")
-    cols, rows = (int(x) for x in t["inner_corners"])
-    spacing = float(t["square_m"])
-    views, _ = split_views(observations, 6)
+    """Observations as mrcal's board array ``(Nviews, rows, cols, 3)`` (weight -1 where a corner is not seen),
+    the views used, the grid spacing (m) and the views left out ``[(view, reason)]``.
+
+    The grid is the ``grid_target`` prior's (``cols``, ``rows``, ``spacing_m``).
+    """
+    grid_prior = observations.priors.get("grid_target")
+    if not grid_prior:
+        raise CalibrationFailed("mrcal: needs a chessboard-like target whose points are a regular grid (the "
+                                f"grid_target prior), got a {observations.target.get('kind')!r} target", stage="data")
+    cols, rows, spacing = int(grid_prior["cols"]), int(grid_prior["rows"]), float(grid_prior["spacing_m"])
+    views, skipped = split_views(observations, 6)
     grid = np.zeros((len(views), rows, cols, 3))
     grid[..., 2] = -1.0
     for k, v in enumerate(views):
         r, c = np.divmod(v.point_ids, cols)
         expected = np.stack([c * spacing, r * spacing, np.zeros(len(v))], axis=1)
         if not np.allclose(v.object_points, expected, atol=1e-9):
-            raise CalibrationFailed("mrcal: target points are not the grid (col, row) * square_m", stage="data")
+            raise CalibrationFailed("mrcal: target points are not the grid (col, row) * spacing", stage="data")
         grid[k, r, c, :2] = v.image_points
         grid[k, r, c, 2] = 1.0
-    return grid, views, spacing
+    return grid, views, spacing, skipped
 
 
 def run_worker(arrays: dict, timeout_s: float = TIMEOUT_S) -> dict:
@@ -127,13 +138,15 @@ class MrcalPeer(Method):
 
     lensmodel = ""  # mrcal's name of the model, e.g. LENSMODEL_OPENCV8
     solver = "mrcal 2.2 optimizer (Debian package, subprocess)"
+    needs = ("planar_target", "grid_target")  # mrcal's board model: a regular grid of points
 
     def skip(self, priors: dict) -> str | None:
-        """As :meth:`Method.skip`, and the reason mrcal cannot run on this machine."""
-        return super().skip(priors) or mrcal_missing()
+        """The reason mrcal cannot run on this machine, or as :meth:`Method.skip` (a target that is no
+        regular grid lacks ``grid_target``)."""
+        return mrcal_missing() or super().skip(priors)
 
     def calibrate(self, observations: Observations) -> Calibration:
-        grid, views, spacing = board_grid(observations)
+        grid, views, spacing, skipped = board_grid(observations)
         if len(views) < self.min_views:
             raise CalibrationFailed(f"{self.name}: {len(views)} usable views, need {self.min_views}", stage="data")
         W, H = (int(x) for x in observations.image_size)
@@ -153,6 +166,8 @@ class MrcalPeer(Method):
         info = {"lensmodel": self.lensmodel, "mrcal_rms_per_axis_px": out["rms_px"], "mrcal_outliers": out["noutliers"],
                 "seed_focal_px": out["seed_focal_px"], "seeds": out["seeds"], "seconds": seconds,
                 "worker_seconds": out["seconds"], "iterations": None}  # mrcal.optimize does not report them
+        if skipped:
+            info["views_dropped"] = skipped
         return self.result(observations, cls.params_to_dict(out["intrinsics"]), poses, info,
                            views_used=[v.view for v in views])
 

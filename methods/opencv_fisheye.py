@@ -21,6 +21,11 @@ Facts about cv2.fisheye (OpenCV 5.1) that shape this adapter:
   rays past 90 degrees); whether it is usable at all is the runner's sanity
   gate's call (``bench/evaluate.py``), the same for every method, with the
   corners past 90 degrees named in ``info["gate_note"]``.
+- Views of different corner counts (partly hidden boards, issue 16): it
+  takes one ``(1, N_k, 3)`` / ``(1, N_k, 2)`` array pair per view, any
+  ``N_k``; each view's extrinsic start is a homography of its own points, so
+  the adapter drops views with fewer than 4 corners first (listed in
+  ``info["views_dropped"]``). No grid structure is assumed.
 """
 
 from __future__ import annotations

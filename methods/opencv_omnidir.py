@@ -16,6 +16,16 @@ Facts about cv2.omnidir (opencv-contrib 5.1) that shape this adapter:
   change that.
 - Fixed parameters (``CALIB_FIX_*``) are zeroed in the step after solving
   for all of them, not removed from the normal equations.
+- Views of different corner counts (partly hidden boards, issue 16): it
+  takes one ``(1, N_k, 3)`` / ``(1, N_k, 2)`` array pair per view, any
+  ``N_k``, and no grid structure (its initialisation fits each view's points
+  alone, with the centre at the image centre and ``xi = 1``). The adapter
+  drops views with fewer than 6 corners first (``info["views_dropped"]``);
+  the initialisation's own filter (a view's mean reprojection error under the
+  median focal length must stay below 100 px) then removes the partial views
+  it cannot start, most often boards cut by the rim, and their ids are listed
+  as above. Fewer than ``min_views`` kept is a CalibrationFailed
+  ("initialisation").
 """
 
 from __future__ import annotations

@@ -12,6 +12,7 @@ import numpy as np
 
 from omnibench.conventions import make_T, normalize, rotvec_to_matrix, transform_points
 from omnibench.observations import Observations, ViewObservation
+from omnibench.observe import target_priors
 
 from .models import MODELS
 
@@ -134,8 +135,8 @@ def example_observations(model: str, sigma_px: float = 0.0, max_angle_deg: float
     observes a 3D target of three 5x5 boards instead (:func:`corner_cube_points`).
     Exact corners at ``sigma_px = 0``,
     else Gaussian noise per axis (px). The observations carry the planar
-    target's prior (``planar_target`` or ``3d_target``) and the example's
-    ``priors``. params: the exact vector;
+    target's priors (:func:`omnibench.observe.target_priors`: ``planar_target``
+    and ``grid_target``, or ``3d_target``) and the example's ``priors``. params: the exact vector;
     poses: every candidate ``T_cam_target``, by view id.
     """
     cls = MODELS.get(model)
@@ -150,7 +151,7 @@ def example_observations(model: str, sigma_px: float = 0.0, max_angle_deg: float
         kept = [k for k in kept if _largest_angle_deg(poses[k], points) < max_angle_deg]
     train = kept[::2][:example.training_views]
     held = [k for k in kept if k not in train][:EXAMPLE_MAX_HELDOUT_VIEWS]
-    obs.priors = {("3d_target" if corner_cube else "planar_target"): True, **example.priors}
+    obs.priors = {**target_priors(points), **example.priors}
     return params, poses, obs.subset(train), obs.subset(held)
 
 

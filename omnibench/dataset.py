@@ -13,7 +13,8 @@ A dataset folder holds::
      "image_size": [w, h],
      "target": {"kind": "chessboard", "inner_corners": [c, r], "square_m": s,
                 "border_squares": b, "points": [[x, y, 0], ...]},
-     "render": {"spp": 16, "seed": S, "variant": "llvm_ad_rgb", "pose": {...}},
+     "render": {"spp": 16, "seed": S, "variant": "llvm_ad_rgb", "pose": {...},
+                "partial_views": [k, ...]},
      "views": [{"image": "images/0000.png", "T_rig_target": 4x4 list,
                 "q_true": [[u, v] or null per target point]}],
      "equivalent": {"ucm": {"xi": .., "fx": .., "fy": .., "cx": .., "cy": ..}},
@@ -27,6 +28,11 @@ in older datasets) is Jeng and Tsai's calibration ring on the mirror's rim:
 its calibration points in the mirror's base frame (origin at the rim circle's
 centre, which is ``base_z_m`` up the mirror frame's axis) and their true
 pixels, seen directly by the camera (no reflection), ``null`` where hidden.
+
+``render.partial_views`` (only where the pose table's ``partial_share`` is
+above 0) lists the views whose board is partly hidden: past the image's edge,
+the mirror's rim, the camera body or the lens's field of view; their hidden
+points are ``null`` in ``q_true``.
 
 ``caustic`` appears for non-central rigs (``"central": false``) instead of
 ``equivalent``: the spread of the rays' closest points to the rig frame's z

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from .dataset import Dataset
-from .detect import detect_rim_ring, detect_target
+from .detect import DETECTORS, detect_rim_ring, detect_target
 from .errors import ConfigError
 from .observations import RIM_RING, Observations, PointBlock, ViewObservation
 
@@ -22,6 +22,8 @@ MODES = ("points", "images", "corners")
 MATCH_MAX_PX = 3.0
 #: the views' share of their detections that must match, or the view is dropped
 MIN_MATCHED_FRACTION = 0.5
+#: a view with fewer observed points is dropped (no homography, no pose)
+MIN_VIEW_POINTS = 4
 _RING_STREAM = 0x21A6  # the ring's noise, apart from the views' (their noise does not change)
 
 
@@ -49,7 +51,9 @@ def match_to_truth(detected: np.ndarray, q_true: np.ndarray, max_px: float) -> t
 
 def target_priors(points: np.ndarray) -> dict:
     """Priors the target's own geometry supplies: ``{"planar_target": True}`` for coplanar points (a
-    board), ``{"3d_target": True}`` otherwise (a corner cube).
+    board), ``{"3d_target": True}`` otherwise (a corner cube); beside ``planar_target``,
+    ``"grid_target": {"cols", "rows", "spacing_m"}`` when the points are a regular square grid row by
+    row (:func:`_regular_grid`; mrcal's board model needs one).
 
     Coplanar: the thinnest principal extent of ``points (N, 3)`` is below
     1e-9 of the largest (any plane, not only ``z = 0``). Methods whose start
@@ -60,7 +64,28 @@ def target_priors(points: np.ndarray) -> dict:
     if len(p) < 4:
         return {}
     s = np.linalg.svd(p - p.mean(axis=0), compute_uv=False)
-    return {"3d_target": True} if s[2] > 1e-9 * s[0] else {"planar_target": True}
+    if s[2] > 1e-9 * s[0]:
+        return {"3d_target": True}
+    grid = _regular_grid(p)
+    return {"planar_target": True, **({"grid_target": grid} if grid else {})}
+
+
+def _regular_grid(p: np.ndarray) -> dict | None:
+    """``{"cols", "rows", "spacing_m"}`` when the points ``(N, 3)`` are exactly a square grid of the
+    target frame, row by row: ``p[r cols + c] = (c s, r s, 0)`` (chessboard and ChArUco corners, a
+    symmetric circle grid; tolerance 1e-9 s), else None (AprilGrid tag corners: tag size != gap)."""
+    s = float(np.linalg.norm(p[1] - p[0]))
+    if s <= 0:
+        return None
+    tol = 1e-9 * s
+    off_row = np.flatnonzero(np.abs(p[:, 1] - p[0, 1]) > tol)
+    cols = int(off_row[0]) if len(off_row) else len(p)
+    if cols < 2 or len(p) % cols or len(p) // cols < 2:
+        return None
+    r, c = np.divmod(np.arange(len(p)), cols)
+    if not np.allclose(p, np.stack([c * s, r * s, np.zeros(len(p))], -1), rtol=0, atol=tol):
+        return None
+    return {"cols": cols, "rows": len(p) // cols, "spacing_m": s}
 
 
 def observe(dataset: Dataset, mode: str, sigma_px: float = 0.0, seed: int = 0,
@@ -91,6 +116,9 @@ def observe(dataset: Dataset, mode: str, sigma_px: float = 0.0, seed: int = 0,
             continue
         if len(ids) == 0:
             dropped.append((v.index, "no visible corner"))
+            continue
+        if len(ids) < MIN_VIEW_POINTS:
+            dropped.append((v.index, f"fewer than {MIN_VIEW_POINTS} corners"))
             continue
         out.append(ViewObservation(v.index, points[ids], q, ids))
     return Observations(
@@ -143,9 +171,16 @@ def _detected_corners(dataset: Dataset, v):
 
     Renders: detections matched to target points by nearest ``q_true``; a view
     where under half of them match is dropped. Real images (no ``q_true``):
-    the detector's order, its NaN rows (rejected points) left out.
+    the detector's order, its NaN rows (rejected points) left out. An
+    ``ordered`` detector (coded targets, :mod:`omnibench.detect.base`): its
+    finite rows are the points found, each checked against its own ``q_true``
+    on renders (farther than :data:`MATCH_MAX_PX` or hidden: dropped as
+    mis-decoded), never re-matched by nearest.
     """
+    kind = dataset.target.get("kind", "chessboard")
     det = detect_target(_read_gray(dataset.image_path(v), "image"), dataset.target, dataset.real)
+    if getattr(DETECTORS.get(kind, "detection"), "ordered", False):
+        return _ordered_corners(det, v, kind)
     if det is None:
         return None, None, ["chessboard not detected"]
     if not v.visible.any():  # real images: no truth to match, detection order it is
@@ -157,6 +192,23 @@ def _detected_corners(dataset: Dataset, v):
         return ids, q, []
     notes = [f"{len(det) - len(ids)} detected corners matched no true corner"]
     return (None if len(ids) < MIN_MATCHED_FRACTION * len(det) else ids), q, notes
+
+
+def _ordered_corners(det: np.ndarray | None, v, kind: str):
+    """``(point_ids, pixels, notes)`` from an ordered detector's rows (one per target point, NaN: not
+    found); on renders each found point must lie within :data:`MATCH_MAX_PX` of its own visible ``q_true``."""
+    if det is None:
+        return None, None, [f"{kind} not detected"]
+    ids = np.flatnonzero(np.all(np.isfinite(det), axis=1))
+    notes = []
+    if v.visible.any():
+        q_true = v.q_true[ids]
+        err = np.linalg.norm(det[ids] - q_true, axis=1)
+        bad = ~(np.all(np.isfinite(q_true), axis=1) & (err <= MATCH_MAX_PX))
+        if bad.any():
+            notes.append(f"{int(bad.sum())} corners mis-decoded (hidden, or over {MATCH_MAX_PX:g} px from q_true)")
+        ids = ids[~bad]
+    return ids, det[ids], notes
 
 
 def _read_gray(path, what: str) -> np.ndarray:

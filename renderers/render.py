@@ -13,10 +13,10 @@ from omnibench.conventions import transform_points
 from omnibench.dataset import SCHEMA, _q_to_json, write_dataset
 from omnibench.errors import ConfigError
 
-from .poses import PoseSampler
+from .poses import PoseSampler, pose_identity
 from .realism import apply_realism, realism_spec, room_environment
 from .truth import caustic_extent
-from .targets import Chessboard
+from .targets import KALIBR_TARGET_FILE, Chessboard, write_kalibr_target
 
 
 _ROOM_STREAM, _NOISE_STREAM = 0x800, 0x7EA1  # realism's random streams, apart from the poses'
@@ -53,6 +53,9 @@ def render_dataset(rig, target: Chessboard, n_views: int, seed: int, out_dir, *,
                    progress=None, realism: dict | None = None, force: bool = False) -> Path:
     """Sample ``n_views`` poses, render them (``images``), write ``out_dir``.
 
+    ``pose``: a ``[pose]`` table (:data:`~omnibench.renderers.poses.POSE_FIELDS`); with
+    ``partial_share`` > 0, ``render.partial_views`` lists the views whose board is partly
+    hidden (their hidden points are null in ``q_true``).
     ``realism``: a ``[render]`` table (:data:`~omnibench.renderers.realism.REALISM_FIELDS`:
     noise, blur, vignetting, gamma, bit depth, background), recorded in
     ``render.realism``; its random draws come from streams of their own, so
@@ -73,7 +76,9 @@ def render_dataset(rig, target: Chessboard, n_views: int, seed: int, out_dir, *,
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=out_dir.name + ".", dir=out_dir.parent))
     _umask_mode(tmp)  # mkdtemp makes it 0700: a dataset folder is as readable as any folder the user makes
-    render_info = {"spp": spp, "seed": seed, "pose": sampler.spec, "images": images}
+    render_info = {"spp": spp, "seed": seed, "pose": pose_identity(sampler.spec), "images": images}
+    if sampler.spec["partial_share"] > 0:  # which views show a partly hidden board (issue 16)
+        render_info["partial_views"] = [i for i, p in enumerate(sampler.partial) if p]
     look = realism_spec(realism)
     if realism is not None:
         render_info["realism"] = look
@@ -115,6 +120,8 @@ def render_dataset(rig, target: Chessboard, n_views: int, seed: int, out_dir, *,
             caustic=None if rig.central else caustic_extent(rig),
             rim_ring=ring,
         )
+        if target.kind == "aprilgrid":  # Kalibr's target description, so a Kalibr export is complete
+            write_kalibr_target(target.to_dict(), tmp / KALIBR_TARGET_FILE)
         if out_dir.exists():
             _replace_own_files(tmp, out_dir, previous)
         else:
@@ -126,7 +133,7 @@ def render_dataset(rig, target: Chessboard, n_views: int, seed: int, out_dir, *,
 
 
 #: what a rendered dataset folder holds besides what its dataset.json lists
-OWN_FILES = ("dataset.json", _RING_IMAGE, "contact_sheet.png")
+OWN_FILES = ("dataset.json", _RING_IMAGE, "contact_sheet.png", KALIBR_TARGET_FILE)
 
 
 def _umask_mode(path: Path) -> None:

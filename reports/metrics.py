@@ -422,3 +422,65 @@ def parameter_error_sigmas(model: str, params: dict, sigmas: dict, equivalent: d
         err = abs(abs(params[name]) - abs(true)) if name in ("fx", "fy") else abs(params[name] - true)
         z.append(err / s)
     return float(np.sqrt(np.mean(np.square(z)))) if z else float("nan")
+
+
+# -- the detector benchmark (bench/detectors_step.py: OUT/detectors.csv) ----------------
+_metric("ray_axis_angle_deg", "deg", "detectors.csv: the angle of a corner's true ray from the rig's axis: arccos of the z component of the unit direction rig.trace(q_true) gives at the corner's true pixel, z the rig frame's axis (a camera-frame rig: the optical axis; a mirror-frame rig: the mirror axis, from the camera towards the mirror); binned into angle_bin (see ray_axis_angle_deg)")
+_metric("corners_visible", "corners", "detectors.csv: true corners of the bin seen in the images (q_true finite), summed over the views")
+_metric("corners_found", "corners", "detectors.csv: of corners_visible, those the detector returned within MATCH_MAX_PX (3 px) of q_true (ordered detectors: the row of that point id; others: matched by nearest q_true, one to one)")
+_metric("corners_wrong", "corners", "detectors.csv: detections that are no visible true corner within MATCH_MAX_PX: an ordered detector's row for a hidden point or farther than 3 px from its own q_true (mis-decoded), an unordered one's unmatched detections; binned by the angle of q_true where the point is visible, else of the detected pixel's own ray (dropped where the rig sees no ray there)")
+_metric("yield", "1", "detectors.csv: corners_found / corners_visible (NaN without visible corners)")
+_metric("bias_px (detectors.csv)", "px", "detectors.csv: |mean of the error vectors (detected - q_true)| over the found corners: a systematic shift (see detector_error_stats)")
+_metric("rms_px", "px", "detectors.csv: RMS Euclidean error |detected - q_true| over the found corners")
+_metric("p95_px", "px", "detectors.csv: 95th percentile of the found corners' Euclidean errors")
+_metric("max_px", "px", "detectors.csv: largest Euclidean error of a found corner")
+_metric("views (detectors.csv)", "views", "detectors.csv: views with at least one visible corner in the bin")
+_metric("detect_ms", "ms", "detectors.csv, detectors_real.csv: mean wall time of one detection (one image, one detector), on the machine that ran it")
+_metric("corner_share", "1", "detectors_real.csv: reference corners (the toolbox's q_toolbox, else q_obs) the detector found within MATCH_MAX_PX (3 px), of corners_reference")
+_metric("view_share", "1", "detectors_real.csv: views where the detector returned any corner")
+_metric("views_found", "views", "detectors.csv: views where the detector found at least one of the bin's corners (of views: views with at least one visible corner in the bin)")
+
+#: the angle bins of the detector benchmark, deg: [lo, hi) each, the last open
+ANGLE_BIN_EDGES_DEG = (0.0, 30.0, 60.0, 90.0, 100.0, 110.0, float("inf"))
+ANGLE_BINS = ("0-30", "30-60", "60-90", "90-100", "100-110", "110+")
+
+
+def ray_axis_angle_deg(directions: np.ndarray) -> np.ndarray:
+    """``ray_axis_angle_deg``: the angle of unit ray directions ``(..., 3)`` (rig frame) from the frame's z axis, deg.
+
+    ``arccos(d_z)`` (clipped to [-1, 1]), so 0 on the axis, 90 at its
+    perpendicular, up to 180 behind; NaN where ``d`` is NaN. For a camera
+    frame the axis is the optical axis (a fisheye's 195 deg lens reaches
+    97.5 deg); for a mirror frame the mirror axis, pointing from the camera
+    to the mirror, so rays reflected towards the horizon lie near 90 deg and
+    those turned back below it past 90.
+    """
+    d = np.asarray(directions, dtype=float)
+    n = np.linalg.norm(d, axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.degrees(np.arccos(np.clip(d[..., 2] / n, -1.0, 1.0)))
+
+
+def angle_bin(angle_deg: np.ndarray) -> np.ndarray:
+    """The :data:`ANGLE_BINS` label of each angle ``(N,)`` in deg (``[lo, hi)``); "" where NaN or negative."""
+    a = np.asarray(angle_deg, dtype=float).reshape(-1)
+    k = np.searchsorted(np.asarray(ANGLE_BIN_EDGES_DEG), a, side="right") - 1
+    labels = np.array(ANGLE_BINS + ("",), dtype=object)
+    k = np.where(np.isfinite(a) & (k >= 0) & (k < len(ANGLE_BINS)), k, len(ANGLE_BINS))
+    return labels[k]
+
+
+def detector_error_stats(errors: np.ndarray) -> dict[str, float]:
+    """``bias_px``, ``rms_px``, ``p95_px``, ``max_px`` of error vectors ``(N, 2)`` (detected - q_true, px).
+
+    ``bias_px`` = |mean error vector| (a shift common to the corners: what
+    averaging over many corners does not remove); the others over the
+    Euclidean lengths |e|. All NaN without errors.
+    """
+    e = np.asarray(errors, dtype=float).reshape(-1, 2)
+    e = e[np.all(np.isfinite(e), axis=1)]
+    if not len(e):
+        return {"bias_px": float("nan"), "rms_px": float("nan"), "p95_px": float("nan"), "max_px": float("nan")}
+    lengths = np.linalg.norm(e, axis=1)
+    return {"bias_px": float(np.linalg.norm(e.mean(axis=0))), "rms_px": rmse_px(lengths),
+            "p95_px": percentile(lengths, 95), "max_px": float(lengths.max())}

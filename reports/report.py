@@ -27,6 +27,7 @@ from . import html as H
 from .metrics import METRICS
 from .tables import (METHOD_COLUMNS, METHOD_RUNS, column_definitions_markdown, main_rows, method_summary, run_table,
                      to_latex, to_markdown)
+from .detectors import HEAD as DETECTORS_HEAD, detectors_section
 from .montecarlo import montecarlo_section
 from .statistics import statistics_section
 from .success import success_section
@@ -95,6 +96,11 @@ def write_report(results_dir, out_dir=None, suite_text: str | None = None) -> Pa
         if section:
             md += [f"## {head}", ""] + section[0]
             html_sections.append((head, section[1]))
+
+    detectors = detectors_section(results_dir, out_dir / "figures", _slug)  # issue 16: OUT/detectors.csv
+    if detectors:
+        md += [f"## {DETECTORS_HEAD}", ""] + detectors[0]
+        html_sections.append((DETECTORS_HEAD, detectors[1]))
 
     for rig, g in main_rows(df).groupby("rig", sort=False):
         kind = g["rig_kind"].iloc[0]

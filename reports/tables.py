@@ -82,7 +82,7 @@ METHOD_RUNS = ("Each row pools the method's main-split runs: every rig, observat
 METHOD_COLUMNS = {
     "method": "the method's name (`omnibench methods`, or the suite's `[[methods]]` name)",
     "model": "the camera model it fits",
-    "pattern": "the target kinds of its attempted runs (chessboard, circle-grid, corner-cube)",
+    "pattern": "the target kinds of its attempted runs (chessboard, circle-grid, corner-cube, aprilgrid, charuco)",
     "criterion": "what it minimises",
     "solver": "how it minimises it",
     "largest FOV < 1 px [deg]": "the widest rig field of view (`rig_fov_deg`, from the rig's exact geometry) "

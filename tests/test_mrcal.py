@@ -75,7 +75,7 @@ def test_missing_mrcal_is_a_reason(monkeypatch):
 
 def test_non_grid_target_is_a_reason():
     _, _, train, _ = dataset("pinhole-rational", 0.0)
-    train.target = {"kind": "points"}
+    train.target, train.priors = {"kind": "points"}, {"planar_target": True}  # no grid_target prior
     with pytest.raises(CalibrationFailed, match="chessboard"):
         METHODS.get("mrcal-opencv8")().calibrate(train)
 

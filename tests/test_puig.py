@@ -67,7 +67,9 @@ def true_P(ds, view):
 # -- the prior ------------------------------------------------------------------------
 def test_target_priors_from_the_points():
     assert target_priors(load_target(CUBE).points) == {"3d_target": True}
-    assert target_priors(load_target(BOARD).points) == {"planar_target": True}
+    assert target_priors(load_target(BOARD).points) == {"planar_target": True,
+                                                        "grid_target": {"cols": 9, "rows": 6, "spacing_m": 0.04}}
+    assert target_priors(load_target({"kind": "aprilgrid"}).points) == {"planar_target": True}  # tags != gaps
     tilted = load_target(BOARD).points @ np.array([[1.0, 0, 0], [0, 0.6, 0.8], [0, -0.8, 0.6]]).T + 0.3
     assert target_priors(tilted) == {"planar_target": True}  # any plane, not only z = 0
 

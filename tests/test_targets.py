@@ -1,4 +1,4 @@
-"""Targets: chessboard, circle grid and corner cube; their points, textures, poses and detectors (the
+"""Targets: chessboard, circle grid, corner cube, AprilGrid and ChArUco; their points, textures, poses and detectors (the
 detection room's registry, one render per kind)."""
 
 import numpy as np
@@ -18,6 +18,8 @@ TARGETS = {
     "circle-grid-asymmetric": {"kind": "circle-grid", "grid": [4, 7], "spacing_m": 0.04, "radius_m": 0.01,
                                "asymmetric": True},
     "corner-cube": {"kind": "corner-cube", "inner_corners": [4, 4], "square_m": 0.04},
+    "aprilgrid": {"kind": "aprilgrid", "tags": [4, 3], "tag_size_m": 0.05},
+    "charuco": {"kind": "charuco", "squares": [5, 4], "square_m": 0.04, "marker_m": 0.03},
 }
 
 
@@ -145,26 +147,38 @@ def test_every_target_kind_has_a_detector_and_a_render():
 @pytest.mark.parametrize("kind", DETECTORS.names())
 def test_every_detector_finds_every_point(rendered, kind):
     """Through the registry, as ``observe`` calls it: every point of every view matched to its
-    ``q_true`` (corner cube: all three faces' corners), within 0.15 px RMS."""
+    ``q_true`` (corner cube: all three faces' corners), within 0.15 px RMS; ordered detectors (coded
+    targets): rows in point order, each within 3 px of its own ``q_true``, >= 90 % of the points."""
     import cv2
 
     from omnibench.detect import detect_target
     from omnibench.observe import match_to_truth
 
     names = [name for name, t in TARGETS.items() if t.get("kind", "chessboard") == kind]
+    ordered = getattr(DETECTORS.get(kind), "ordered", False)
     for name in names:
         ds = rendered[name]
         assert ds.target["kind"] == kind
-        errors = []
+        errors, found = [], 0
         for v in ds.views:
             det = detect_target(cv2.imread(str(ds.image_path(v)), cv2.IMREAD_GRAYSCALE), ds.target)
             assert det is not None, f"{name}, view {v.index}: not detected"
+            if ordered:  # coded targets: one row per point, each checked against its own q_true
+                assert det.shape == (len(ds.points), 2)
+                ids = np.flatnonzero(np.all(np.isfinite(det), axis=1))
+                e = np.linalg.norm(det[ids] - v.q_true[ids], axis=-1)
+                assert np.all(e < 3.0), f"{name}, view {v.index}: mis-decoded points {ids[~(e < 3.0)]}"
+                errors.append(e)
+                found += len(ids)
+                continue
             ids, q = match_to_truth(det, v.q_true, 3.0)
             assert len(ids) == len(det) and sorted(ids) == list(range(len(ds.points))), \
                 f"{name}, view {v.index}: {len(ids)} of {len(ds.points)} matched, {len(det)} detected"
             errors.append(np.linalg.norm(q - v.q_true[ids], axis=-1))
         rms = float(np.sqrt(np.mean(np.concatenate(errors) ** 2)))
         assert rms < 0.15, f"{name}: {rms:.3f} px RMS"
+        if ordered:  # the sampler keeps every tag bit resolvable: nearly all points decode
+            assert found >= 0.9 * len(ds.points) * len(ds.views), f"{name}: {found} points found"
 
 
 def test_unknown_target_kinds_and_real_corner_cubes_are_refused_with_reasons():

@@ -16,6 +16,11 @@ One job per file:
 - :mod:`.real_chessboard`: chessboards on real omnidirectional photographs;
 - :mod:`.circle_grid`: dark dots and OpenCV's grid order;
 - :mod:`.corner_cube`: a corner cube's three faces;
+- :mod:`.aprilgrid`: Kalibr's AprilGrid (AprilTags 36h11 through OpenCV's aruco);
+- :mod:`.aprilgrid_grid`: its grid pass (corners of undecoded tags from decoded neighbours);
+- :mod:`.tag_junctions`: coded targets' corners refined to their X-junctions;
+- :mod:`.charuco`: OpenCV's ChArUco boards;
+- :mod:`.variants`: every corner detector variant the detector benchmark compares;
 - :mod:`.conic`: conic fit, distance, line crossing;
 - :mod:`.rim_ring`: Jeng and Tsai's calibration ring on a mirror's rim (not a
   target kind: an extra observation block, see :mod:`omnibench.observations`).
@@ -44,7 +49,8 @@ Adding a detector for a new target kind:
 """
 
 from .base import DETECTORS, detect_target
-from . import chessboard, circle_grid, corner_cube  # noqa: E402,F401  (registration)
+from . import aprilgrid, charuco, chessboard, circle_grid, corner_cube  # noqa: E402,F401  (registration)
 from .rim_ring import detect_rim_ring
+from .variants import CORNER_DETECTORS, detectors_for  # noqa: E402,F401  (the detector benchmark's variants)
 
 __all__ = ["DETECTORS", "detect_rim_ring", "detect_target"]

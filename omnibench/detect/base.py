@@ -13,6 +13,13 @@ A detector is a function ``detect(gray, target, real) -> (N, 2) | None``:
   renders in any order (:func:`omnibench.observe.match_to_truth` matches them
   by nearest ``q_true``: through a mirror the image is reversed); None when
   the target was not found.
+
+A detector with the attribute ``ordered = True`` (the coded targets,
+``aprilgrid`` and ``charuco``: their tag ids say which point is which)
+returns one row per target point, in the target's point order, NaN where the
+point was not found, on renders and real images alike; the observer then
+takes the finite rows as they are (checked against their own ``q_true``,
+never re-matched by nearest).
 """
 
 from __future__ import annotations

@@ -5,6 +5,17 @@ finds the board, :func:`~omnibench.detect.saddle.refine_saddle` refines each
 corner. Real photographs: the detector of
 :mod:`omnibench.detect.real_chessboard` (masks, contrast, perspective
 patches, corner checks).
+
+The detector benchmark's chessboard variants (:mod:`.variants`):
+``opencv-sb`` (``findChessboardCornersSB``, exhaustive + accuracy flags, its
+own sub-pixel estimate only), ``opencv-classic`` (``findChessboardCorners``
+with its default adaptive-threshold flags, then ``cornerSubPix`` with the
+11 px half-window of OpenCV's calibration tutorial, narrowed on small
+squares by :func:`classic_window`, 30 iterations or 0.001 px) and
+``omnibench-saddle`` (:func:`detect_chessboard`: SB then the saddle
+refinement) and ``omnibench-real`` (the real-photograph detector of
+:mod:`.real_chessboard`, which observations use on real images). None is ordered: on renders their corners are matched to
+``q_true`` by nearest neighbour.
 """
 
 from __future__ import annotations
@@ -13,6 +24,7 @@ import numpy as np
 
 from .base import DETECTORS
 from .saddle import refine_saddle
+from .variants import variant
 
 
 def detect_chessboard(gray: np.ndarray, inner_corners) -> np.ndarray | None:
@@ -20,6 +32,12 @@ def detect_chessboard(gray: np.ndarray, inner_corners) -> np.ndarray | None:
 
     ``inner_corners``: ``[cols, rows]``. Corners come in OpenCV's pattern order.
     """
+    corners = _find_sb(gray, inner_corners)
+    return None if corners is None else refine_saddle(gray, corners)
+
+
+def _find_sb(gray: np.ndarray, inner_corners) -> np.ndarray | None:
+    """``findChessboardCornersSB`` (exhaustive, accuracy flags): corners ``(cols * rows, 2)`` or None."""
     import cv2
 
     cols, rows = (int(x) for x in inner_corners)
@@ -27,7 +45,60 @@ def detect_chessboard(gray: np.ndarray, inner_corners) -> np.ndarray | None:
     ok, corners = cv2.findChessboardCornersSB(gray, (cols, rows), flags=flags)
     if not ok or corners is None:
         return None
-    return refine_saddle(gray, corners.reshape(-1, 2))
+    return corners.reshape(-1, 2)
+
+
+@variant("opencv-sb", ("chessboard",), ordered=False,
+         description="OpenCV findChessboardCornersSB (exhaustive, accuracy), no further refinement")
+def detect_opencv_sb(gray: np.ndarray, target: dict) -> np.ndarray | None:
+    corners = _find_sb(gray, target["inner_corners"])
+    return None if corners is None else corners.astype(float)
+
+
+CLASSIC_WINDOW = 11  # cornerSubPix half-window, px (OpenCV's calibration tutorial), at most
+
+
+def classic_window(corners: np.ndarray) -> int:
+    """cornerSubPix's half-window for a board, px: :data:`CLASSIC_WINDOW`, or less on small squares.
+
+    At most a third of the smallest distance between neighbouring corners
+    (at least 2 px): a window reaching the next corner pulls the estimate onto
+    it (with 11 px on the quick suite's 8-15 px squares, most corners jumped
+    by more than 3 px; 5 px gave 0.10-0.12 px RMS).
+    """
+    d = np.linalg.norm(corners[:, None] - corners[None], axis=-1)
+    np.fill_diagonal(d, np.inf)
+    return int(np.clip(np.floor(d.min() / 3.0), 2, CLASSIC_WINDOW))
+
+
+@variant("opencv-classic", ("chessboard",), ordered=False,
+         description="OpenCV findChessboardCorners + cornerSubPix (half-window 11 px, less on small squares)")
+def detect_opencv_classic(gray: np.ndarray, target: dict) -> np.ndarray | None:
+    import cv2
+
+    cols, rows = (int(x) for x in target["inner_corners"])
+    ok, corners = cv2.findChessboardCorners(gray, (cols, rows))
+    if not ok or corners is None:
+        return None
+    w = classic_window(corners.reshape(-1, 2).astype(float))
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.001)
+    corners = cv2.cornerSubPix(gray, corners.astype(np.float32), (w, w), (-1, -1), criteria)
+    return corners.reshape(-1, 2).astype(float)
+
+
+@variant("omnibench-saddle", ("chessboard",), ordered=False,
+         description="findChessboardCornersSB + omnibench's coarse-to-fine saddle refinement (the chessboard detector)")
+def detect_omnibench_saddle(gray: np.ndarray, target: dict) -> np.ndarray | None:
+    return detect_chessboard(gray, target["inner_corners"])
+
+
+@variant("omnibench-real", ("chessboard",), ordered=False,
+         description="omnibench's detector for real photographs (masks, contrast, perspective patches, "
+                     "saddle refinement, X-junction checks)")
+def detect_omnibench_real(gray: np.ndarray, target: dict) -> np.ndarray | None:
+    from .real_chessboard import detect_real
+
+    return detect_real(gray, target["inner_corners"]).corners
 
 
 @DETECTORS.register("chessboard")

@@ -30,10 +30,17 @@ Whatever found them, corners are refined on the original image by
 - each corner is an X-junction: on a circle around it (radius a third of the
   local corner spacing) the blurred intensity changes sign four times around
   its mean. An outer board corner (an L-junction) gives two, as does a corner
-  lost to blooming. Such corners are dropped (NaN: "not seen"); the whole grid
-  is rejected when half of an outer row or column fails (the signature of a
-  grid shifted onto the board's edge) or when more than
-  :data:`MAX_DROPPED_FRACTION` of the corners fail.
+  lost to blooming. And each corner is the junction itself, not a point near
+  it: two edges crossing make the image point-symmetric about the junction,
+  so :func:`~omnibench.detect.saddle.junction_asymmetry` on a disc of a fifth
+  of the local spacing (3-12 px) must stay below :data:`MAX_ASYMMETRY`. The
+  sign-change test alone passes a corner 3-4 px off a wide junction (the
+  earlier refinement left Ladybug1 corners 0 and 8 and Fisheye190deg2 corner
+  1 there: asymmetry 0.36-0.48, where refined corners of the four real sets
+  reach at most 0.17, 99 % below 0.08). Such corners are dropped (NaN: "not
+  seen"); the whole grid is rejected when half of an outer row or column
+  fails (the signature of a grid shifted onto the board's edge) or when more
+  than :data:`MAX_DROPPED_FRACTION` of the corners fail.
 
 Corners come back in OpenCV's pattern order for ``(cols, rows)``: row by row,
 ``index = row * cols + col``, the target order of omnibench. Which physical
@@ -48,7 +55,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from .saddle import refine_saddle
+from .saddle import junction_asymmetry, refine_saddle
 
 
 @dataclass(frozen=True)
@@ -80,6 +87,7 @@ _RING_FRACTION = 0.5
 _RING_AZIMUTHS = np.radians(np.arange(0.0, 360.0, 60.0))
 _XCORNER_SAMPLES = 32
 _MIN_XCORNER_CONTRAST = 8.0  # grey levels between the brightest and darkest sample
+MAX_ASYMMETRY = 0.25  # junction_asymmetry above this: the corner is off its junction
 
 
 @dataclass
@@ -246,12 +254,16 @@ def grid_problem(corners: np.ndarray, cols: int, rows: int) -> str | None:
 
 
 def non_xjunctions(gray: np.ndarray, corners: np.ndarray, cols: int, rows: int) -> np.ndarray:
-    """Mask ``(K,)`` of the corners that are not X-junctions (see the module docstring); NaN corners: False."""
+    """Mask ``(K,)`` of the corners that are not X-junctions or lie off them (see the module docstring).
+
+    NaN corners: False.
+    """
     ok = np.all(np.isfinite(corners), axis=1)
-    radius = np.clip(local_spacing(corners, cols, rows) / 3.0, 2.0, 12.0)
+    spacing = local_spacing(corners, cols, rows)
     bad = np.zeros(len(corners), bool)
     if ok.any():
-        bad[ok] = xcorner_sign_changes(gray, corners[ok], radius[ok]) != 4
+        bad[ok] = xcorner_sign_changes(gray, corners[ok], np.clip(spacing[ok] / 3.0, 2.0, 12.0)) != 4
+        bad[ok] |= junction_asymmetry(gray, corners[ok], np.clip(spacing[ok] / 5.0, 3.0, 12.0)) > MAX_ASYMMETRY
     return bad
 
 
@@ -330,5 +342,5 @@ def detect_real(gray: np.ndarray, inner_corners, attempts: tuple[Attempt, ...] =
     return det
 
 
-__all__ = ["ATTEMPTS", "Attempt", "Detection", "detect_real", "grid_problem", "lens_circle", "screen_corners",
+__all__ = ["ATTEMPTS", "Attempt", "MAX_ASYMMETRY", "Detection", "detect_real", "grid_problem", "lens_circle", "screen_corners",
            "xcorner_sign_changes"]
