@@ -46,6 +46,12 @@ A suite is TOML::
     rigs = []                 # optional: only these rigs / methods (empty: all)
     methods = []
 
+    [suite.detectors]         # optional: the detector benchmark (bench/detectors_step.py; issue 16):
+    enabled = true            # every corner detector variant on the same renders of these rigs and
+    rigs = ["fisheye-195"]    # targets, against q_true, by ray angle, at a blur and a noise sweep
+    targets = [{ kind = "aprilgrid", tags = [4, 3], tag_size_m = 0.05 }]   # (OUT/detectors.csv);
+    blur_px = [0.0, 1.2]      # `omnibench detectors SUITE --out DIR` runs only this stage
+
     [suite.unwarp]            # optional: Jeng and Tsai's Figs. 12-13 (bench/unwarp_step.py): the
     rig = "hyper-jeng-tsai-2008"   # pseudo scene through this rig, unwarped by each calibration
     noncentral = "jeng-tsai-2008"
