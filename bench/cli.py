@@ -10,19 +10,40 @@ from pathlib import Path
 from omnibench.errors import ConfigError
 
 
+def _key_values(pairs: list[str] | None, option: str) -> dict:
+    """``KEY=VALUE`` options as a table, each VALUE read as a TOML value (``4``, ``[4, 4]``, ``"aprilgrid"``;
+    a bare word is taken as a string)."""
+    import tomllib
+
+    table = {}
+    for pair in pairs or ():
+        key, sep, value = pair.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"{option} {pair!r}: expected KEY=VALUE, e.g. {option} kind=aprilgrid")
+        try:
+            table[key.strip()] = tomllib.loads(f"v = {value}")["v"]
+        except tomllib.TOMLDecodeError:
+            table[key.strip()] = value
+    return table
+
+
 def _cmd_render(args) -> int:
     from omnibench.bench.suite import load_rig_file
+    from omnibench.renderers.poses import POSE_FIELDS, check_pose
     from omnibench.renderers.render import render_dataset
-    from omnibench.renderers.targets import Chessboard
+    from omnibench.renderers.targets import load_target
+    from omnibench.spec import fill_spec
 
     if args.views < 1:
         raise ConfigError(f"--views {args.views}: a dataset needs at least one view")
     if args.spp < 1:
         raise ConfigError(f"--spp {args.spp}: at least one sample per pixel")
     _, rig = load_rig_file(args.rig)
+    target = load_target(_key_values(args.target, "--target"), "--target")
+    pose = check_pose(fill_spec(POSE_FIELDS, _key_values(args.pose, "--pose"), "--pose")) if args.pose else None
     t0 = time.perf_counter()
-    out = render_dataset(rig, Chessboard(), args.views, args.seed, args.out, spp=args.spp,
-                         images=not args.no_images, force=args.force)
+    out = render_dataset(rig, target, args.views, args.seed, args.out, spp=args.spp,
+                         images=not args.no_images, force=args.force, pose=pose)
     if not args.no_images:
         from omnibench.renderers.contact_sheet import write_contact_sheet
 
@@ -233,6 +254,11 @@ def _add_render_parser(sub) -> None:
     r.add_argument("--no-images", action="store_true", help="ground truth only (for points observations)")
     r.add_argument("--force", action="store_true",
                    help="write into a non-empty folder that holds no omnibench dataset (nothing is deleted)")
+    r.add_argument("--target", action="append", metavar="KEY=VALUE",
+                   help="a [target] field, repeatable (default: the 9 x 6 chessboard), e.g. --target kind=aprilgrid "
+                   "--target tags=[4,4]; values are TOML")
+    r.add_argument("--pose", action="append", metavar="KEY=VALUE",
+                   help="a [pose] field, repeatable, e.g. --pose partial_share=0.5 (renderers/poses.py)")
     r.set_defaults(func=_cmd_render)
 
 

@@ -294,3 +294,22 @@ def test_grid_methods_skip_targets_that_are_no_grid(tmp_path, rigs):
             assert "grid_target" in reasons["aprilgrid"][name] and reasons["chessboard"][name] is None
     others = {n for n, r in reasons["chessboard"].items() if r is None and not n.startswith("mrcal")}
     assert others and all(reasons["aprilgrid"][n] is None for n in others)
+
+
+def test_render_command_takes_target_and_pose_fields(tmp_path):
+    """`omnibench render --target KEY=VALUE --pose KEY=VALUE`: an AprilGrid dataset with partial views
+    (points only), its Kalibr target beside it; a malformed pair is a ConfigError naming the option."""
+    from omnibench.bench.cli import _key_values, main
+    from omnibench.dataset import load_dataset
+
+    out = tmp_path / "ds"
+    rc = main(["render", "bench/rigs/fisheye-double-sphere-195.toml", "--views", "4", "--no-images", "--out", str(out),
+               "--target", "kind=aprilgrid", "--target", "tags=[4, 4]", "--pose", "partial_share=0.5"])
+    assert rc == 0
+    ds = load_dataset(out)
+    assert ds.target["kind"] == "aprilgrid" and ds.target["tags"] == [4, 4] and len(ds.points) == 64
+    assert len(ds.meta["render"]["partial_views"]) == 2
+    assert (out / "kalibr_target.yaml").is_file()
+    assert _key_values(["kind=aprilgrid", "tag_size_m=0.05"], "--target") == {"kind": "aprilgrid", "tag_size_m": 0.05}
+    with pytest.raises(ConfigError, match="--target"):
+        _key_values(["tags"], "--target")
