@@ -29,10 +29,8 @@ def _key_values(pairs: list[str] | None, option: str) -> dict:
 
 def _cmd_render(args) -> int:
     from omnibench.bench.suite import load_rig_file
-    from omnibench.renderers.poses import POSE_FIELDS, check_pose
     from omnibench.renderers.render import render_dataset
     from omnibench.renderers.targets import load_target
-    from omnibench.spec import fill_spec
 
     if args.views < 1:
         raise ConfigError(f"--views {args.views}: a dataset needs at least one view")
@@ -40,7 +38,7 @@ def _cmd_render(args) -> int:
         raise ConfigError(f"--spp {args.spp}: at least one sample per pixel")
     _, rig = load_rig_file(args.rig)
     target = load_target(_key_values(args.target, "--target"), "--target")
-    pose = check_pose(fill_spec(POSE_FIELDS, _key_values(args.pose, "--pose"), "--pose")) if args.pose else None
+    pose = _key_values(args.pose, "--pose") if args.pose else None  # the pose sampler checks it
     t0 = time.perf_counter()
     out = render_dataset(rig, target, args.views, args.seed, args.out, spp=args.spp,
                          images=not args.no_images, force=args.force, pose=pose)

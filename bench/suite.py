@@ -604,13 +604,7 @@ def _rig_entry(i: int, entry: dict, base: Path, path, text: str) -> RigEntry:
     if sum(k in entry for k in ("file", "rig", "dataset")) != 1:
         e = ConfigError(f"rigs[{i}] ({name}) needs exactly one of 'file', 'dataset' or a [rigs.rig] table", "name")
         raise _located(e, path, text, hint=f'"{name}"')
-    own_pose = None
-    if "pose" in entry:
-        try:
-            check_pose(fill_spec(POSE_FIELDS, entry["pose"], prefix="rigs.pose."))
-        except ConfigError as e:
-            raise _located(e, path, text, hint=f'"{name}"') from None
-        own_pose = dict(entry["pose"])
+    own_pose = dict(entry["pose"]) if "pose" in entry else None  # checked merged (_merge_rig_poses)
     own_target = None
     if "target" in entry:
         try:

@@ -55,15 +55,15 @@ def _chessboard(ds: Dataset) -> tuple[int, int, float]:
     return cols, rows, float(t["square_m"])
 
 
-def _grid_cols(ds: Dataset) -> int:
-    """Points per row of the target's point grid (chessboard, aprilgrid, charuco), for col / row columns."""
-    t = ds.meta["target"]
-    kind = t.get("kind", "chessboard")
+def _grid_cols(target: dict) -> int | None:
+    """Points per row of a target's point grid (chessboard, aprilgrid, charuco), for col / row columns;
+    None for the kinds whose points are no such grid."""
+    kind = target.get("kind", "chessboard")
     if kind == "aprilgrid":
-        return 2 * int(t["tags"][0])
+        return 2 * int(target["tags"][0])
     if kind == "charuco":
-        return int(t["squares"][0]) - 1
-    return _chessboard(ds)[0]
+        return int(target["squares"][0]) - 1
+    return int(target["inner_corners"][0]) if kind == "chessboard" else None
 
 
 def view_corners(ds: Dataset, source: str = "q_obs") -> list[np.ndarray | None]:
@@ -181,7 +181,7 @@ def export_ocamcalib(dataset, out, source: str | None = None) -> Path:
 def export_corners_csv(dataset, out_file, source: str | None = None) -> Path:
     """``corners.csv``: one row per observed corner (module docstring); returns its path."""
     ds = _dataset(dataset)
-    cols = _grid_cols(ds)
+    cols = _grid_cols(ds.meta["target"]) or _chessboard(ds)[0]  # other kinds: _chessboard's error
     source = source or default_source(ds)
     pts = ds.points
     out_file = Path(out_file)
@@ -257,9 +257,7 @@ def write_observations_folder(observations, folder) -> Path:
     if kind not in ("chessboard", "aprilgrid", "charuco"):
         raise ConfigError(f"target kind {kind!r}; only chessboards, AprilGrids and ChArUco boards are exported")
     target = load_target(t)
-    pts = target.points
-    cols = {"aprilgrid": 2 * int(t.get("tags", [0])[0]), "charuco": int(t.get("squares", [1])[0]) - 1}.get(
-        kind, int(t.get("inner_corners", [0])[0]))
+    pts, cols = target.points, _grid_cols(target.spec)
     views = []
     for v in observations.views:
         if np.any(v.point_ids >= len(pts)) or not np.allclose(pts[v.point_ids], v.object_points, atol=1e-9):
