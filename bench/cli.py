@@ -36,12 +36,14 @@ def _cmd_render(args) -> int:
         raise ConfigError(f"--views {args.views}: a dataset needs at least one view")
     if args.spp < 1:
         raise ConfigError(f"--spp {args.spp}: at least one sample per pixel")
+    if args.sampler == "stratified" and round(args.spp ** 0.5) ** 2 != args.spp:
+        raise ConfigError(f"--spp {args.spp}: the stratified sampler needs a square (a sqrt(spp) x sqrt(spp) grid)")
     _, rig = load_rig_file(args.rig)
     target = load_target(_key_values(args.target, "--target"), "--target")
     pose = _key_values(args.pose, "--pose") if args.pose else None  # the pose sampler checks it
     t0 = time.perf_counter()
     out = render_dataset(rig, target, args.views, args.seed, args.out, spp=args.spp,
-                         images=not args.no_images, force=args.force, pose=pose)
+                         images=not args.no_images, force=args.force, pose=pose, sampler=args.sampler)
     if not args.no_images:
         from omnibench.renderers.contact_sheet import write_contact_sheet
 
@@ -249,6 +251,9 @@ def _add_render_parser(sub) -> None:
     r.add_argument("--seed", type=int, default=0, help="seed of the pose sampler and renderer (default 0)")
     r.add_argument("--out", required=True, help="dataset folder to write")
     r.add_argument("--spp", type=int, default=16, help="samples per pixel (default 16)")
+    r.add_argument("--sampler", choices=("independent", "stratified"), default="independent",
+                   help="Mitsuba pixel sampler: independent (default) or stratified (a jittered grid, spp a square: "
+                        "far less noise at edges)")
     r.add_argument("--no-images", action="store_true", help="ground truth only (for points observations)")
     r.add_argument("--force", action="store_true",
                    help="write into a non-empty folder that holds no omnibench dataset (nothing is deleted)")
@@ -320,6 +325,9 @@ def _add_perf_parser(sub) -> None:
     r.add_argument("--methods", nargs="*", help="methods (default: all registered)")
     r.add_argument("--views", type=int, nargs="*", default=[20, 40, 80], help="view counts (default 20 40 80)")
     r.add_argument("--render-views", type=int, default=3, help="views rendered per rig for timing (default 3)")
+    r.add_argument("--photometric", action="store_true",
+                   help="also time photometric calibration against its corner-based start on rendered images "
+                        "(1024x768, 12 views; bench/perf_photometric.py; renders for about a minute)")
     r.add_argument("--out", help="also write the tables as CSV files into this folder")
     r.set_defaults(func=_cmd_perf)
 

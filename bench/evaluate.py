@@ -143,6 +143,7 @@ def evaluate(method, train_obs, heldout_obs, equivalent: dict, rays: dict | None
                 "time_s": time.perf_counter() - t0,
                 "traceback": traceback.format_exc(limit=5)}
     row["time_s"] = time.perf_counter() - t0
+    row["photometric_rms"] = float(cal.info.get("photometric_rms", float("nan")))
     row["views_used"] = len(cal.views_used)
     used = [v for v in train_obs.views if v.view in cal.T_cam_target]
     e_train, n_train_invalid = reprojection_errors(cal, used, cal.T_cam_target)
@@ -183,8 +184,10 @@ def _ratio(measured: float, expected: float) -> float:
 
 
 def _fixed_names(method) -> tuple[str, ...]:
-    """The parameters ``method`` holds: its ``fixed_at_zero`` and, for the bundle adjustment, its ``fixed``."""
-    return tuple(getattr(method, "fixed_at_zero", ())) + tuple(getattr(method, "fixed", ()) or ())
+    """The parameters ``method`` holds (:func:`~omnibench.methods.uncertainty.held_names`)."""
+    from omnibench.methods.uncertainty import held_names
+
+    return held_names(method)
 
 
 def _uncertainty_grid(train_obs, rays: dict | None, step: float) -> np.ndarray:

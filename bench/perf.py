@@ -59,6 +59,10 @@ def _calibration_times(methods, view_counts) -> list[dict]:
             cls = METHODS.get(name)
             obs_all = data["fisheye-equidistant-180" if cls.model in ("kannala-brandt",) else "hyper-central"]
             row = {"method": name, "data": "fisheye-180" if cls.model == "kannala-brandt" else "hyper-central"}
+            reason = cls().skip(obs_all.priors)
+            if reason:  # e.g. the photometric methods: points carry no images (omnibench perf --photometric)
+                rows.append({**row, "note": f"skipped: {reason}"})
+                continue
             for n in view_counts:
                 obs = obs_all.subset(list(range(n)))
                 t0 = time.perf_counter()
@@ -102,6 +106,13 @@ def main(args) -> int:
     _print_table("render time per 1024x768-class view (16 spp)", renders)
     calibs = _calibration_times(methods, sorted(args.views))
     _print_table(f"calibration time per method (sigma 0.5 px points; views {sorted(args.views)})", calibs)
+    photometric = []
+    if getattr(args, "photometric", False):
+        from omnibench.bench.perf_photometric import photometric_times
+
+        photometric = photometric_times()
+        _print_table("photometric calibration against its corner-based start (1024x768, 12 views, images)",
+                     photometric)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"\npeak memory (this process): {peak:.0f} MiB; total {time.perf_counter() - t0:.1f} s")
     if args.out:
@@ -109,4 +120,6 @@ def main(args) -> int:
         out.mkdir(parents=True, exist_ok=True)
         pd.DataFrame(renders).to_csv(out / "perf_render.csv", index=False)
         pd.DataFrame(calibs).to_csv(out / "perf_calibration.csv", index=False)
+        if photometric:
+            pd.DataFrame(photometric).to_csv(out / "perf_photometric.csv", index=False)
     return 0

@@ -45,7 +45,7 @@ import numpy as np
 from omnibench import __version__
 from omnibench.dataset import load_dataset
 from omnibench.errors import ConfigError
-from omnibench.observe import observe
+from omnibench.observe import image_priors, observe
 from omnibench.reports.metrics import observation_rmse_px
 
 from omnibench.fingerprint import code_fingerprint
@@ -126,8 +126,18 @@ class _Log:
         self.f.close()
 
 
+def rig_realism(entry, s: dict) -> dict:
+    """The filled realism table of ``entry``'s renders: its own (``[rigs.render]`` or a ``render.<name>``
+    sweep's value, merged over ``[suite.render]`` by the suite) where it has one, else the suite's ``s["render"]``."""
+    return entry.render if getattr(entry, "render", None) is not None else s["render"]
+
+
 def _dataset_key(entry, target, s, pose, seed, images, codes: dict) -> str:
-    """``codes``: the renderer's fingerprint by (rig class, target class), filled once per suite run."""
+    """``codes``: the renderer's fingerprint by (rig class, target class), filled once per suite run.
+
+    The realism is :func:`rig_realism`: a rig without a render table of its own keys exactly as before
+    ``[rigs.render]`` existed (``s["render"]`` in the same place).
+    """
     import importlib.metadata as md
 
     try:
@@ -139,7 +149,8 @@ def _dataset_key(entry, target, s, pose, seed, images, codes: dict) -> str:
         codes[classes] = code_fingerprint(*classes, modules=DATASET_CODE)
     code = codes[classes]
     return key("dataset", RENDER_VERSION, code, __version__, mitsuba_version, entry.rig.to_dict(), target.spec,
-               pose, s["views"], s["spp"], seed, images, s["render"])
+               pose, s["views"], s["spp"], seed, images, rig_realism(entry, s),
+               *(() if s["sampler"] == "independent" else (s["sampler"],)))
 
 
 def method_code(method) -> str:
@@ -214,7 +225,7 @@ def _dataset(suite, entry, link: Path, seed: int, images: bool, cache: Cache, co
         t0 = time.perf_counter()
         render = lambda where: render_dataset(  # noqa: E731
             entry.rig, target, s["views"], seed, where, spp=s["spp"], images=images,
-            pose=pose, realism=s["render"])
+            pose=pose, realism=rig_realism(entry, s), sampler=s["sampler"])
         try:
             render(folder)
         except OSError as e:
@@ -366,6 +377,8 @@ def _cached_observations(suite, d: dict, oi, o: dict, observe_code: str, cache: 
             log(f"[{entry.name} rep {rep}] detected corners in {len(obs.views)}/{len(ds.views)} views "
                 f"in {time.perf_counter() - t0:.1f} s")
     obs, obs_rmse = cached
+    if "images" in obs.priors:  # cached observations may come from a copy of this dataset elsewhere
+        obs.priors = {**obs.priors, **image_priors(ds, o["mode"])}
     return obs_key, obs, obs_rmse
 
 

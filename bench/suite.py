@@ -9,6 +9,7 @@ A suite is TOML::
     heldout_fraction = 0.25   # views kept out of calibration, for rmse_heldout_px
     repetitions = 1           # datasets per rig (new poses, new noise)
     spp = 16                  # samples per pixel of the renders
+    sampler = "independent"   # or "stratified" (a jittered grid; spp a square): less noise at edges
     timeout_s = 120           # CPU-time limit of one calibration (a hung method becomes a "timeout" row)
     wall_timeout_s = 0        # its wall-clock cap (0: 4 * timeout_s + 60 s; for a method that waits)
     methods = ["opencv-omnidir", "opencv-omnidir-ucm", "opencv-fisheye"]
@@ -22,6 +23,9 @@ A suite is TOML::
     file = "../rigs/hyper-central.toml"
     field = "misalignment.translation"
     values = [[0, 0, 0], [0.001, 0, 0], [0.003, 0, 0]]
+                              # (field = "sigma_px": the points-mode noise; field = "render.<name>",
+                              # e.g. "render.full_well_e": one [suite.render] field, the base rig
+                              # rendered with each value over the suite's [suite.render])
 
     [suite.render]            # optional image realism (renderers/realism.py): noise, blur,
     background = "room"       # vignetting, gamma, bit depth, a textured room
@@ -81,6 +85,8 @@ A suite is TOML::
     [rigs.pose]               # optional: this rig's own pose fields, merged over the suite's [pose]
     partial_share = 0.5       # (renderers/poses.py POSE_FIELDS; e.g. partial views for this rig only;
                               # the rig's datasets and their cache keys use the merged table)
+    [rigs.render]             # optional: this rig's own realism, merged over the suite's [suite.render]
+    defocus_sigma_px = 1.0    # (renderers/realism.py REALISM_FIELDS; likewise the merged table)
 
     [[rigs]]                  # ... or an existing dataset folder (real images:
     name = "mei-para"         # observations "corners" or "images"), used as it is
@@ -103,6 +109,7 @@ from omnibench.observe import MODES
 from omnibench.renderers.poses import POSE_FIELDS, check_pose
 from omnibench.renderers.rigs import load_rig
 from omnibench.renderers.realism import REALISM_FIELDS, realism_spec
+from omnibench.renderers.scene import SAMPLERS
 from omnibench.renderers.targets import load_target
 from omnibench.spec import Field, fill_spec
 
@@ -113,6 +120,10 @@ SUITE_FIELDS = {
     "heldout_fraction": Field(0.25, "fraction of views held out of calibration"),
     "repetitions": Field(1, "datasets per rig", minimum=1),
     "spp": Field(16, "samples per pixel of the renders", minimum=1),
+    "sampler": Field("independent", "Mitsuba's pixel sampler: 'independent' (random positions: edge pixels carry "
+                     "Monte-Carlo noise of up to 0.1 of the contrast at 16 spp) or 'stratified' (a jittered "
+                     "sqrt(spp) x sqrt(spp) grid: far less, for image-based methods such as photometric-*; spp "
+                     "must be a square)", choices=SAMPLERS),
     "timeout_s": Field(120.0, "CPU-time limit of one calibration task (user + system time of its process, so "
                        "machine load does not turn a result into a timeout)", "s", minimum=0.0, exclusive=True),
     "wall_timeout_s": Field(0.0, "wall-clock cap of one calibration task, for a method that waits without "
@@ -195,7 +206,7 @@ OBS_FIELDS = {
     "mode": Field("points", "observation mode", choices=MODES),
     "sigma_px": Field(0.0, "per-axis Gaussian noise on q_true (points mode)", "px", minimum=0.0),
 }
-RIG_ENTRY_KEYS = ("name", "file", "rig", "dataset", "target", "pose")
+RIG_ENTRY_KEYS = ("name", "file", "rig", "dataset", "target", "pose", "render")
 
 
 @dataclass
@@ -209,6 +220,9 @@ class RigEntry:
     observations: list | None = None  # this rig's own observation modes (a noise sweep), else the suite's
     #: this rig's pose table: its own ``[rigs.pose]`` merged over the suite's ``[pose]``, filled; None without one
     pose: dict | None = None
+    #: this rig's realism: its own ``[rigs.render]`` (or a ``render.<name>`` sweep's value) merged over the
+    #: suite's ``[suite.render]``, filled (:func:`~omnibench.renderers.realism.realism_spec`); None without one
+    render: dict | None = None
 
     @property
     def kind(self) -> str:
@@ -317,6 +331,10 @@ def _sweep_entries(sweeps: list, path, text: str) -> list[RigEntry]:
     ``sweep_field`` and ``sweep_value``. ``field = "sigma_px"`` sweeps the
     observation noise instead: the base rig with one points-mode observation
     of each ``sigma_px`` (in place of the suite's observation modes).
+    ``field = "render.<name>"`` (a key of ``REALISM_FIELDS``, e.g.
+    ``render.full_well_e``) sweeps the image realism instead: the base rig
+    rendered with ``{name: value}`` over the suite's ``[suite.render]``
+    (the entry's ``render``, merged by :func:`_merge_rig_renders`).
     """
     out = []
     base = Path(path).parent if path else Path.cwd()
@@ -324,11 +342,17 @@ def _sweep_entries(sweeps: list, path, text: str) -> list[RigEntry]:
         _check_sweep_keys(i, sweep, path, text)
         base_table = load_rig_file(base / sweep["file"])[0] if "file" in sweep else sweep["rig"]
         noise = sweep["field"] == "sigma_px"
+        realism = _realism_field(i, sweep, path, text)
         for value in sweep["values"]:
             if noise and not (isinstance(value, (int, float)) and value >= 0):
                 raise _located(ConfigError(f"sweeps[{i}] ({sweep['name']}): sigma_px values are numbers >= 0, "
                                            f"got {value!r}", "values"), path, text, hint="values")
-            rig_table = base_table if noise else _set_dotted(base_table, sweep["field"], value)
+            if realism is not None:
+                try:
+                    realism_spec({realism: value}, f"sweeps[{i}] ({sweep['name']})")
+                except ConfigError as e:
+                    raise _located(e, path, text, hint="values") from None
+            rig_table = base_table if noise or realism else _set_dotted(base_table, sweep["field"], value)
             try:
                 rig = load_rig(rig_table)
             except ConfigError as e:
@@ -336,8 +360,22 @@ def _sweep_entries(sweeps: list, path, text: str) -> list[RigEntry]:
             name = f"{sweep['name']}:{sweep['field'].split('.')[-1]}={_value_label(value)}"
             out.append(RigEntry(name, rig_table, rig,
                                 sweep={"name": sweep["name"], "field": sweep["field"], "value": value},
-                                observations=[{"mode": "points", "sigma_px": float(value)}] if noise else None))
+                                observations=[{"mode": "points", "sigma_px": float(value)}] if noise else None,
+                                render={realism: value} if realism else None))
     return out
+
+
+def _realism_field(i: int, sweep: dict, path, text: str) -> str | None:
+    """The ``REALISM_FIELDS`` key of a ``field = "render.<name>"`` sweep; None for any other field."""
+    dotted = sweep["field"]
+    if dotted != "render" and not dotted.startswith("render."):
+        return None
+    name = dotted.partition(".")[2]
+    if name not in REALISM_FIELDS:
+        e = ConfigError(f"sweeps[{i}] ({sweep['name']}): unknown render field {dotted!r}; valid: "
+                        f"{', '.join('render.' + k for k in sorted(REALISM_FIELDS))}", "field")
+        raise _located(e, path, text, hint=f'"{dotted}"')
+    return name
 
 
 def _check_sweep_keys(i: int, sweep: dict, path, text: str) -> None:
@@ -356,6 +394,8 @@ def _check_sweep_keys(i: int, sweep: dict, path, text: str) -> None:
 
 def _value_label(value) -> str:
     """A swept value as it appears in the rig's name: ``0.003,0,0`` for a list, ``0.5`` for a number."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
     if isinstance(value, list):
         return ",".join(f"{x:g}" for x in value)
     return f"{value:g}" if isinstance(value, (int, float)) else str(value)
@@ -450,6 +490,7 @@ def parse_suite(doc: dict, text: str, path) -> Suite:
     observations = _observation_modes(spec, path, text)
     rigs = _rig_entries(doc, path, text)
     _merge_rig_poses(rigs, doc.get("pose", {}), path, text)
+    _merge_rig_renders(rigs, spec["render"], path, text)
     _check_rig_and_method_filters(spec, rigs, methods, path, text)
     _check_unwarp(spec, rigs, methods, observations, path, text)
     check = _parse_check(doc.get("check", {}), path, text)
@@ -487,6 +528,9 @@ def _suite_tables(doc: dict, path, text: str) -> tuple[dict, dict, dict]:
         pose = check_pose(fill_spec(POSE_FIELDS, doc.get("pose", {}), prefix="pose."))
     except ConfigError as e:
         raise _located(e, path, text) from None
+    if spec["sampler"] == "stratified" and round(spec["spp"] ** 0.5) ** 2 != spec["spp"]:
+        raise _located(ConfigError(f"suite.spp must be a square with sampler = 'stratified' (a sqrt(spp) x "
+                                   f"sqrt(spp) grid), not {spec['spp']}", "spp"), path, text)
     for key, lo in (("views", 2), ("repetitions", 1), ("spp", 1)):
         if spec[key] < lo:
             raise _located(ConfigError(f"suite.{key} must be at least {lo}", key), path, text)
@@ -605,6 +649,7 @@ def _rig_entry(i: int, entry: dict, base: Path, path, text: str) -> RigEntry:
         e = ConfigError(f"rigs[{i}] ({name}) needs exactly one of 'file', 'dataset' or a [rigs.rig] table", "name")
         raise _located(e, path, text, hint=f'"{name}"')
     own_pose = dict(entry["pose"]) if "pose" in entry else None  # checked merged (_merge_rig_poses)
+    own_render = entry.get("render")  # checked merged (_merge_rig_renders)
     own_target = None
     if "target" in entry:
         try:
@@ -619,6 +664,10 @@ def _rig_entry(i: int, entry: dict, base: Path, path, text: str) -> RigEntry:
         if own_pose is not None:
             e = ConfigError(f"rigs[{i}] ({name}): a dataset folder brings its own poses; drop [rigs.pose]", "pose")
             raise _located(e, path, text, hint=f'"{name}"')
+        if own_render is not None:
+            e = ConfigError(f"rigs[{i}] ({name}): a dataset folder brings its own images; drop [rigs.render]",
+                            "render")
+            raise _located(e, path, text, hint=f'"{name}"')
         return _dataset_entry(name, base / entry["dataset"], entry["dataset"], path, text)
     if "file" in entry:
         table, rig = load_rig_file(base / entry["file"])
@@ -628,7 +677,7 @@ def _rig_entry(i: int, entry: dict, base: Path, path, text: str) -> RigEntry:
             rig = load_rig(table)
         except ConfigError as e:
             raise _located(e, path, text, hint=_kind_hint(e, table)) from None
-    return RigEntry(name, table, rig, target=own_target, pose=own_pose)
+    return RigEntry(name, table, rig, target=own_target, pose=own_pose, render=own_render)
 
 
 def _merge_rig_poses(rigs: list[RigEntry], suite_pose: dict, path, text: str) -> None:
@@ -640,6 +689,21 @@ def _merge_rig_poses(rigs: list[RigEntry], suite_pose: dict, path, text: str) ->
                 r.pose = check_pose(fill_spec(POSE_FIELDS, {**suite_pose, **r.pose}, prefix="rigs.pose."))
             except ConfigError as e:
                 raise _located(e, path, text, hint=f'"{r.name}"') from None
+
+
+def _merge_rig_renders(rigs: list[RigEntry], suite_render: dict, path, text: str) -> None:
+    """Each rig's own render table (``[rigs.render]`` or a ``render.<name>`` sweep's value, as given) becomes
+    its whole realism table: merged over the suite's ``[suite.render]`` (filled), checked by ``realism_spec``."""
+    for r in rigs:
+        if r.render is None:
+            continue
+        try:
+            if not isinstance(r.render, dict):
+                raise ConfigError(f"rig {r.name!r}: [rigs.render] must be a table, got {r.render!r}", "render")
+            r.render = realism_spec({**suite_render, **r.render}, f"rig {r.name!r}")
+        except ConfigError as e:
+            # a generated (sweep) rig's name is not in the file: point at its sweep's name
+            raise _located(e, path, text, hint=f'"{r.sweep["name"] if r.sweep else r.name}"') from None
 
 
 def _dataset_entry(name: str, folder: Path, as_written: str, path, text: str) -> RigEntry:

@@ -16,4 +16,6 @@ from . import gasparini_2009, jeng_tsai_2008, scaramuzza_2006  # noqa: E402,F401
 from . import external  # noqa: E402,F401  (issue 8: any command as a method)
 from . import puig_2011  # noqa: E402,F401  (Caron [39]: 3D-target DLT)
 
+from . import photometric  # noqa: E402,F401  (issue 17: inverse rendering; registers after every start method)
+
 __all__ = ["METHODS", "Calibration", "Method"]

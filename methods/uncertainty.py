@@ -140,6 +140,12 @@ def free_mask(cal, fixed=(), hold_gauge: bool = True) -> np.ndarray:
     return np.array([n not in held and vec[k] != 0.0 for k, n in enumerate(names)])
 
 
+def held_names(method) -> tuple[str, ...]:
+    """The parameters ``method`` holds by declaration: its ``fixed_at_zero`` and, for the bundle adjustment,
+    its ``fixed`` (the rest of what it holds :func:`free_mask` finds in its result)."""
+    return tuple(getattr(method, "fixed_at_zero", ())) + tuple(getattr(method, "fixed", ()) or ())
+
+
 def count_params(cal, fixed=()) -> int:
     """p: the free intrinsics plus 6 per posed training view (no Jacobian needed)."""
     return int(free_mask(cal, fixed).sum()) + 6 * len(cal.T_cam_target)

@@ -126,11 +126,39 @@ def observe(dataset: Dataset, mode: str, sigma_px: float = 0.0, seed: int = 0,
         views=out,
         target=dataset.target,
         mode=mode,
-        priors={**dataset.meta.get("priors", {}), **target_priors(points)},
+        priors={**dataset.meta.get("priors", {}), **target_priors(points), **image_priors(dataset, mode)},
         sigma_px=float(sigma_px) if mode != "images" else 0.0,
         dropped=dropped,
         extra=_extra_blocks(dataset, mode, sigma_px, seed),
     )
+
+
+def image_priors(dataset: Dataset, mode: str) -> dict:
+    """What a method that reads the images themselves may know, in ``images`` and ``corners`` mode (where
+    the views' images are what is observed): ``"images"`` (dataset view index -> absolute path of its image,
+    when every view has one on disk) and ``"target_appearance"`` (the printed board,
+    :func:`omnibench.appearance.target_appearance`, where the target is a board of axis-aligned cells).
+    Points mode supplies neither: its observations are the corners only. A runner that reuses
+    observations of the same dataset elsewhere refreshes ``"images"`` (paths are where the dataset is now).
+    """
+    if mode not in ("images", "corners"):
+        return {}
+    from .appearance import target_appearance
+
+    out = {}
+    paths = {}
+    for v in dataset.views:
+        if v.image is None:
+            return out
+        path = dataset.image_path(v).resolve()
+        if not path.is_file():
+            return out
+        paths[v.index] = str(path)
+    out["images"] = paths
+    look = target_appearance(dataset.target)
+    if look is not None:
+        out["target_appearance"] = look
+    return out
 
 
 def _extra_blocks(dataset: Dataset, mode: str, sigma_px: float, seed: int) -> dict[str, PointBlock]:

@@ -50,7 +50,8 @@ def rim_ring_block(rig, image: str | None = None) -> dict | None:
 
 def render_dataset(rig, target: Chessboard, n_views: int, seed: int, out_dir, *,
                    spp: int = 16, images: bool = True, pose: dict | None = None,
-                   progress=None, realism: dict | None = None, force: bool = False) -> Path:
+                   progress=None, realism: dict | None = None, force: bool = False,
+                   sampler: str = "independent") -> Path:
     """Sample ``n_views`` poses, render them (``images``), write ``out_dir``.
 
     ``pose``: a ``[pose]`` table (:data:`~omnibench.renderers.poses.POSE_FIELDS`); with
@@ -59,13 +60,16 @@ def render_dataset(rig, target: Chessboard, n_views: int, seed: int, out_dir, *,
     ``realism``: a ``[render]`` table (:data:`~omnibench.renderers.realism.REALISM_FIELDS`:
     noise, blur, vignetting, gamma, bit depth, background), recorded in
     ``render.realism``; its random draws come from streams of their own, so
-    the poses do not depend on it. The folder appears complete or not at
+    the poses do not depend on it. ``sampler``: Mitsuba's pixel sampler
+    (:data:`~omnibench.renderers.scene.SAMPLERS`; recorded in ``render.sampler``
+    where it is not the default ``independent``). The folder appears complete or not at
     all: it is written beside its final place and renamed (into an existing
     folder, see :func:`_check_output_folder`: omnibench never deletes what it
     did not write).
     """
     import cv2
 
+    pixel_sampler = sampler
     out_dir = Path(out_dir).resolve()
     previous = _check_output_folder(out_dir, force)
     rng = np.random.default_rng(seed)
@@ -77,6 +81,8 @@ def render_dataset(rig, target: Chessboard, n_views: int, seed: int, out_dir, *,
     tmp = Path(tempfile.mkdtemp(prefix=out_dir.name + ".", dir=out_dir.parent))
     _umask_mode(tmp)  # mkdtemp makes it 0700: a dataset folder is as readable as any folder the user makes
     render_info = {"spp": spp, "seed": seed, "pose": pose_identity(sampler.spec), "images": images}
+    if pixel_sampler != "independent":
+        render_info["sampler"] = pixel_sampler
     if sampler.spec["partial_share"] > 0:  # which views show a partly hidden board (issue 16)
         render_info["partial_views"] = [i for i, p in enumerate(sampler.partial) if p]
     look = realism_spec(realism)
@@ -92,7 +98,7 @@ def render_dataset(rig, target: Chessboard, n_views: int, seed: int, out_dir, *,
             room = (room_environment(np.random.default_rng([seed, _ROOM_STREAM]), look["background_level"])
                     if look["background"] == "room" else None)
             noise = np.random.default_rng([seed, _NOISE_STREAM])
-            with TargetScene(rig, target, spp=spp, environment=room) as scene:
+            with TargetScene(rig, target, spp=spp, environment=room, sampler=pixel_sampler) as scene:
                 for i, v in enumerate(views):
                     img = scene.render(v["T_rig_target"], seed=(seed * 1009 + i) % 2**31)
                     name = f"images/{i:04d}.png"

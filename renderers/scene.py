@@ -45,6 +45,10 @@ def _up_from_y(up) -> np.ndarray:
     return make_T(np.eye(3) + K + K @ K / (1 + c), [0.0, 0.0, 0.0])
 
 
+#: Mitsuba's pixel samplers a render may use (``[suite] sampler``)
+SAMPLERS = ("independent", "stratified")
+
+
 def _panel_name(k: int) -> str:
     return "board" if k == 0 else f"board_{k}"
 
@@ -53,11 +57,16 @@ class TargetScene:
     """One rig and one target; :meth:`render` gives the image of one pose."""
 
     def __init__(self, rig, target, spp: int = 16, px_per_square: int = 64, sensor: dict | None = None,
-                 environment: np.ndarray | None = None):
+                 environment: np.ndarray | None = None, sampler: str = "independent"):
         """``sensor``: a Mitsuba sensor dict to use instead of the rig's own (e.g. a stock
         ``perspective`` one, for timing comparisons); it gets the rig's film and sampler.
         ``environment``: an equirectangular radiance map ``(h, w)`` that rays missing
-        everything see (:func:`omnibench.renderers.realism.room_environment`); default black."""
+        everything see (:func:`omnibench.renderers.realism.room_environment`); default black.
+        ``sampler``: Mitsuba's ``independent`` (random sample positions) or ``stratified`` (a jittered
+        grid of ``sqrt(spp)`` x ``sqrt(spp)``: edge pixels far less noisy at the same spp)."""
+        if sampler not in SAMPLERS:
+            raise ValueError(f"unknown sampler {sampler!r}; valid: {', '.join(SAMPLERS)}")
+        self.sampler = sampler
         self.mi = mi = mitsuba()
         ensure_registered()
         self.rig, self.target, self.spp = rig, target, spp
@@ -118,7 +127,7 @@ class TargetScene:
                         "pixel_format": "luminance",
                         "rfilter": {"type": "box"},
                     },
-                    "sampler": {"type": "independent", "sample_count": spp},
+                    "sampler": {"type": self.sampler, "sample_count": spp},
                 },
                 **extra,
             }

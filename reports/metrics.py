@@ -56,6 +56,8 @@ _metric("c_err_px", "px", "|(cx, cy) - (cx_true, cy_true)|, Euclidean, against t
 _metric("obs_rmse_px", "px", "RMS distance of the observed corners to q_true: the noise in points mode, the detector's error in images mode")
 _metric("views_used", "views", "training views the method actually used (OpenCV omnidir drops some)")
 _metric("time_s", "s", "wall time of calibrate()")
+_metric("photometric_rms", "grey levels (of 255)", "an image-fitting method's own residual: RMS of observed minus predicted image "
+        "values over the pixels of its final level (photometric-*; NaN for corner-based methods)")
 _metric("failure_stage", "text", "where a run failed, \"\" when ok (omnibench/errors.py FAILURE_STAGES): data (too few usable views or corners, or not the data the method needs), initialisation (its start: linear estimate, focal scan, start poses), optimisation (the refinement, or the default of a method that does not say), sanity (the runner's sanity gate), timeout, error, skipped")
 _metric("cpu_s", "s", "CPU time (user + system) of the whole calibration task's process: calibrate() and the evaluation")
 

@@ -12,7 +12,9 @@ Writes into the output folder::
                                "Is this RMS good?" (the statistical columns, reports/statistics.py),
                                with OUT/montecarlo.csv "Does the method know how wrong it is?"
                                (reports/montecarlo.py), with seeds rows "Success over seeds"
-                               (reports/success.py); each only where its data are
+                               (reports/success.py), with photometric rows "Photometric
+                               calibration" (reports/photometric.py, tables/photometric_*.csv);
+                               each only where its data are
 
 No metric is recomputed here: every number is a column of the results.
 """
@@ -29,6 +31,7 @@ from .tables import (METHOD_COLUMNS, METHOD_RUNS, column_definitions_markdown, m
                      to_latex, to_markdown)
 from .detectors import HEAD as DETECTORS_HEAD, detectors_section
 from .montecarlo import montecarlo_section
+from .photometric import HEAD as PHOTOMETRIC_HEAD, photometric_section
 from .statistics import statistics_section
 from .success import success_section
 from .unwarping import unwarp_section
@@ -101,6 +104,11 @@ def write_report(results_dir, out_dir=None, suite_text: str | None = None) -> Pa
     if detectors:
         md += [f"## {DETECTORS_HEAD}", ""] + detectors[0]
         html_sections.append((DETECTORS_HEAD, detectors[1]))
+
+    photometric = photometric_section(df, out_dir / "tables")  # issue 17: photometric-* rows against their starts
+    if photometric:
+        md += [f"## {PHOTOMETRIC_HEAD}", ""] + photometric[0]
+        html_sections.append((PHOTOMETRIC_HEAD, photometric[1]))
 
     for rig, g in main_rows(df).groupby("rig", sort=False):
         kind = g["rig_kind"].iloc[0]
