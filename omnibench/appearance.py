@@ -4,12 +4,19 @@ Inverse-rendering calibration (``photometric-<model>``) compares images with
 the target rendered under a calibration, so it needs what the target looks
 like, not only where its points are: for a board whose printed edges all run
 along its x and y axes (chessboard, AprilGrid, ChArUco) that is a grid of
-cells of constant shade. :func:`target_appearance` gives it from a dataset's
-``target`` block (the same pattern the renderer prints, at the coarsest
-resolution that keeps every printed edge on a cell boundary); a real set's
-chessboard is described by the same block (inner corners, square size; its
-white border beyond the outer squares is assumed, and a method should only
-trust the region its corners span).
+cells of constant shade. :func:`target_appearance` gives it for a dataset:
+
+- a chessboard is drawn from its ``target`` block (inner corners, square size,
+  white border in squares): rendered and real sets alike (a real print's white
+  border beyond the outer squares is assumed; a method should only trust the
+  region its corners span);
+- a coded board (AprilGrid, ChArUco) is read from the file
+  :data:`APPEARANCE_FILE` that the renderer writes into the dataset folder
+  (``renderers/targets.py`` :func:`printed_appearance`: the pattern it prints, at
+  the coarsest resolution that keeps every printed edge on a cell boundary).
+
+The core draws nothing else and imports no renderer: the observer builds the
+priors from the dataset alone.
 
 Cell convention: ``cells[r, c]`` is the shade (0 black, 1 white) of the
 target-frame rectangle ``a in [x0 + c du, x0 + (c + 1) du]``, ``b in [y0 + r
@@ -21,11 +28,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from fractions import Fraction
+from pathlib import Path
 
 import numpy as np
 
-#: the renderer's radiance of the printed black and white (renderers/targets.py defaults)
-_BLACK, _WHITE = 0.05, 0.9
+#: the file in a rendered dataset's folder that holds a coded board's cells (``TargetAppearance.save``)
+APPEARANCE_FILE = "target_appearance.npz"
 
 
 @dataclass(frozen=True)
@@ -47,40 +55,56 @@ class TargetAppearance:
         H, W = self.cells.shape
         return (x1 - x0) / W, (y1 - y0) / H
 
+    def save(self, folder) -> Path:
+        """Write the cells into ``folder / APPEARANCE_FILE`` (8-bit shades, extent in metres)."""
+        path = Path(folder) / APPEARANCE_FILE
+        np.savez_compressed(path, kind=self.kind, cells=np.rint(self.cells * 255).astype(np.uint8),
+                            extent=np.asarray(self.extent, dtype=float))
+        return path
 
-def target_appearance(target: dict) -> TargetAppearance | None:
-    """The appearance of a dataset's ``target`` block, or None for targets that are not one board of
-    axis-aligned cells (circle grids, the corner cube) or whose block cannot be read."""
-    from omnibench.errors import ConfigError
-    from omnibench.renderers.targets import load_target
+    @classmethod
+    def load(cls, path) -> "TargetAppearance":
+        with np.load(path) as f:
+            return cls(str(f["kind"]), f["cells"].astype(float) / 255.0, tuple(float(x) for x in f["extent"]))
 
-    spec = {k: v for k, v in dict(target).items() if k != "points"}
-    kind = spec.get("kind", "chessboard")
-    if kind not in ("chessboard", "aprilgrid", "charuco"):
-        return None
-    try:
-        board = load_target(spec, "target")
-    except (ConfigError, KeyError, TypeError, ValueError):
-        return None
-    texels = 1
-    if kind == "chessboard":  # a fractional white border needs finer cells
-        texels = Fraction(float(board.spec["border_squares"])).limit_denominator(64).denominator
-    (S, tex), = board.panels(texels)
-    cells = (np.asarray(tex, dtype=float) - _BLACK) / (_WHITE - _BLACK)
-    # the panel maps Mitsuba's rectangle ([-1, 1]^2; bitmap row 0 at y = -1, column 0 at x = -1) into the
-    # target frame by a diagonal scale: a negative one runs the bitmap against the target's axis
-    if S[0, 0] < 0:
-        cells = cells[:, ::-1]
-    if S[1, 1] < 0:
-        cells = cells[::-1]
-    x0, x1, y0, y1 = (float(e) for e in board.extent)
-    cells = np.round(np.clip(cells, 0.0, 1.0), 6)  # the renderer's float32 shades, back to exactly 0 and 1
-    alternatives = ()
-    if kind == "chessboard":  # the squares span [-s, cols s] x [-s, rows s]; the white border stays
-        s, (cols, rows) = float(board.square), (board.cols, board.rows)
-        H, W = cells.shape
-        xc = x0 + (np.arange(W) + 0.5) * (x1 - x0) / W
-        yc = y0 + (np.arange(H) + 0.5) * (y1 - y0) / H
-        squares = ((yc[:, None] > -s) & (yc[:, None] < rows * s)) & ((xc[None, :] > -s) & (xc[None, :] < cols * s))
-        alternatives = (np.ascontiguousarray(np.where(squares, 1.0 - cells, cells)),)
-    return TargetAppearance(kind, np.ascontiguousarray(cells), (x0, x1, y0, y1), alternatives)
+
+def chessboard_appearance(cols: int, rows: int, square: float, border_squares: float = 1.0) -> TargetAppearance:
+    """The chessboard the renderer prints (``renderers/targets.py`` ``Chessboard.texture``): ``cols x rows``
+    inner corners, square ``(i, j)`` (``i = -1 .. cols - 1``, ``j = -1 .. rows - 1``) spanning ``[i s, (i + 1) s]
+    x [j s, (j + 1) s]`` dark where ``i + j`` is even, a white border of ``border_squares`` around them; one cell
+    per square (finer where the border is a fraction of a square); its alternative swaps the squares' colours."""
+    k = Fraction(float(border_squares)).limit_denominator(64).denominator
+    n_border = int(round(border_squares * k))
+    W, H = (cols + 1) * k + 2 * n_border, (rows + 1) * k + 2 * n_border
+    c = (np.arange(W) - n_border) // k - 1  # square index of each cell column (-1 .. cols - 1 inside)
+    r = (np.arange(H) - n_border) // k - 1
+    inside = ((r[:, None] >= -1) & (r[:, None] <= rows - 1)) & ((c[None, :] >= -1) & (c[None, :] <= cols - 1))
+    inside &= ((np.arange(H) >= n_border) & (np.arange(H) < H - n_border))[:, None]
+    inside &= ((np.arange(W) >= n_border) & (np.arange(W) < W - n_border))[None, :]
+    dark = inside & (((r[:, None] + c[None, :]) % 2) == 0)
+    cells = np.where(dark, 0.0, 1.0)
+    m = border_squares * square
+    extent = (-square - m, cols * square + m, -square - m, rows * square + m)
+    swapped = np.where(inside, 1.0 - cells, cells)
+    return TargetAppearance("chessboard", cells, extent, (swapped,))
+
+
+def target_appearance(target: dict, folder=None) -> TargetAppearance | None:
+    """The appearance of a dataset's ``target`` block (a chessboard: drawn; a coded board: the dataset
+    ``folder``'s :data:`APPEARANCE_FILE`), or None for targets that are not one board of axis-aligned cells
+    (circle grids, the corner cube), a coded board without the file, or a block that cannot be read."""
+    kind = dict(target).get("kind", "chessboard")
+    if kind == "chessboard":
+        try:
+            cols, rows = (int(x) for x in target["inner_corners"])
+            square = float(target["square_m"])
+            border = float(target.get("border_squares", 1.0))
+        except (KeyError, TypeError, ValueError):
+            return None
+        if cols < 2 or rows < 2 or square <= 0 or border < 0:
+            return None
+        return chessboard_appearance(cols, rows, square, border)
+    if kind in ("aprilgrid", "charuco") and folder is not None and (Path(folder) / APPEARANCE_FILE).is_file():
+        look = TargetAppearance.load(Path(folder) / APPEARANCE_FILE)
+        return look if look.kind == kind else None
+    return None

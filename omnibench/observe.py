@@ -155,7 +155,7 @@ def image_priors(dataset: Dataset, mode: str) -> dict:
             return out
         paths[v.index] = str(path)
     out["images"] = paths
-    look = target_appearance(dataset.target)
+    look = target_appearance(dataset.target, dataset.root)
     if look is not None:
         out["target_appearance"] = look
     return out

@@ -16,7 +16,7 @@ from omnibench.errors import ConfigError
 from .poses import PoseSampler, pose_identity
 from .realism import apply_realism, realism_spec, room_environment
 from .truth import caustic_extent
-from .targets import KALIBR_TARGET_FILE, Chessboard, write_kalibr_target
+from .targets import KALIBR_TARGET_FILE, Chessboard, printed_appearance, write_kalibr_target
 
 
 _ROOM_STREAM, _NOISE_STREAM = 0x800, 0x7EA1  # realism's random streams, apart from the poses'
@@ -126,6 +126,9 @@ def render_dataset(rig, target: Chessboard, n_views: int, seed: int, out_dir, *,
             caustic=None if rig.central else caustic_extent(rig),
             rim_ring=ring,
         )
+        look = printed_appearance(target)
+        if look is not None:  # a coded board's printed cells, for methods that fit the images
+            look.save(tmp)
         if target.kind == "aprilgrid":  # Kalibr's target description, so a Kalibr export is complete
             write_kalibr_target(target.to_dict(), tmp / KALIBR_TARGET_FILE)
         if out_dir.exists():

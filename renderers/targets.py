@@ -632,6 +632,27 @@ def write_kalibr_target(target: dict, path) -> None:
     Path(path).write_text(yaml.safe_dump(kalibr_target(target), sort_keys=False))
 
 
+def printed_appearance(target: Target):
+    """The cells the renderer prints on a coded board (AprilGrid, ChArUco): an
+    :class:`omnibench.appearance.TargetAppearance` from its panel at the coarsest resolution that keeps every
+    printed edge on a cell boundary (0 black, 1 white), or None for other kinds (a chessboard's the core draws
+    from its block). A rendered dataset carries it (``APPEARANCE_FILE``) for methods that fit the images."""
+    from omnibench.appearance import TargetAppearance
+
+    if target.kind not in ("aprilgrid", "charuco"):
+        return None
+    (S, tex), = target.panels(1)
+    cells = (np.asarray(tex, dtype=float) - 0.05) / (0.9 - 0.05)  # the textures' black and white (defaults)
+    # the panel maps Mitsuba's rectangle ([-1, 1]^2; bitmap row 0 at y = -1, column 0 at x = -1) into the target
+    # frame by a diagonal scale: a negative one runs the bitmap against the target's axis
+    if S[0, 0] < 0:
+        cells = cells[:, ::-1]
+    if S[1, 1] < 0:
+        cells = cells[::-1]
+    cells = np.round(np.clip(cells, 0.0, 1.0), 6)  # float32 shades, back to exactly 0 and 1
+    return TargetAppearance(target.kind, np.ascontiguousarray(cells), tuple(float(e) for e in target.extent))
+
+
 def load_target(table: dict | None, where: str = "") -> Target:
     """A target from a ``[target]`` table (``kind`` plus the kind's fields; default chessboard)."""
     kind = (table or {}).get("kind", "chessboard")

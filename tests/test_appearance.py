@@ -13,8 +13,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from omnibench.appearance import TargetAppearance, target_appearance
-from omnibench.renderers.targets import load_target
+from omnibench.appearance import APPEARANCE_FILE, TargetAppearance, target_appearance
+from omnibench.renderers.targets import load_target, printed_appearance
+
+
+def _appearance(board, folder):
+    """What a method sees of ``board`` in a dataset ``folder``: a chessboard drawn from its block, a coded board
+    from the file the renderer writes there (written here, through its save and load)."""
+    look = printed_appearance(board)
+    if look is not None:
+        look.save(folder)
+    return target_appearance(board.to_dict(), folder)
 
 #: the renderer's printed black and white radiance (renderers/targets.py texture defaults)
 BLACK, WHITE = 0.05, 0.9
@@ -55,10 +64,10 @@ def _texture_at(S: np.ndarray, tex: np.ndarray, a: np.ndarray, b: np.ndarray):
 
 
 @pytest.mark.parametrize("name", list(BOARDS))
-def test_cells_agree_with_the_rendered_texture(name):
+def test_cells_agree_with_the_rendered_texture(name, tmp_path):
     spec = BOARDS[name]
     board = load_target(spec, "target")
-    look = target_appearance(board.to_dict())  # a dataset's target block (its points included)
+    look = _appearance(board, tmp_path)  # from a dataset's target block (its points included) and folder
     assert isinstance(look, TargetAppearance) and look.kind == spec["kind"]
     np.testing.assert_allclose(look.extent, board.extent, atol=1e-12)
     assert look.cells.ndim == 2 and look.cells.min() >= 0.0 and look.cells.max() <= 1.0
@@ -109,9 +118,16 @@ def test_targets_without_axis_aligned_cells_have_none(name):
     assert target_appearance(board.to_dict()) is None
 
 
-def test_an_unreadable_target_block_has_none():
+def test_an_unreadable_target_block_has_none(tmp_path):
     assert target_appearance({"kind": "chessboard", "inner_corners": [1, 4]}) is None
     assert target_appearance({"kind": "charuco", "squares": [5, 4], "square_m": 0.04, "marker_m": 0.05}) is None
+    # a coded board needs the renderer's file in its folder, of its own kind
+    april = load_target({"kind": "aprilgrid", "tags": [2, 2]})
+    assert target_appearance(april.to_dict(), tmp_path) is None
+    printed_appearance(april).save(tmp_path)
+    assert target_appearance(april.to_dict(), tmp_path).kind == "aprilgrid"
+    assert target_appearance({"kind": "charuco", "squares": [4, 3], "square_m": 0.04, "marker_m": 0.03}, tmp_path) is None
+    assert (tmp_path / APPEARANCE_FILE).is_file()
 
 
 # -- observe.image_priors ------------------------------------------------------------------------------
@@ -185,4 +201,4 @@ def test_the_chessboard_alternative_swaps_the_squares_only(border):
     assert np.all(alt[~inside] == 1.0)  # the border is white in both
     for spec in ({"kind": "aprilgrid", "tags": [2, 2]},
                  {"kind": "charuco", "squares": [4, 3], "square_m": 0.04, "marker_m": 0.03}):
-        assert target_appearance(spec).alternatives == ()
+        assert printed_appearance(load_target(spec)).alternatives == ()

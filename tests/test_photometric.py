@@ -25,7 +25,7 @@ from omnibench.methods.photo.image_model import Board, board_points, predict
 from omnibench.methods.photo.texture import WINDOW_SIGMAS, blurred, window_cells
 from omnibench.methods.photometric import OTHER_STARTS, PHOTOMETRIC_MODELS
 from omnibench.methods.synthetic import EXAMPLE_DISTANCE_M, EXAMPLE_IMAGE_SIZE, example_observations, spread_poses
-from omnibench.renderers.targets import load_target
+from omnibench.renderers.targets import load_target, printed_appearance
 from omnibench.so3 import rotvec_to_matrix
 
 #: the board of methods/synthetic.py's example scene: 9 x 6 inner corners, 40 mm squares
@@ -54,7 +54,8 @@ def _near_edges(rng, n, extent, du, dv, spread):
 @pytest.mark.parametrize("kind", ["chessboard", "aprilgrid"])
 def test_blurred_derivatives_against_central_differences(kind):
     spec = BOARD_SPEC if kind == "chessboard" else {"kind": "aprilgrid", "tags": [2, 2], "tag_size_m": 0.05}
-    look = target_appearance(load_target(spec).to_dict())
+    look = (target_appearance(load_target(spec).to_dict()) if kind == "chessboard"
+            else printed_appearance(load_target(spec)))
     du, dv = look.cell_size
     rng = np.random.default_rng(3)
     n = 400
