@@ -19,6 +19,7 @@ from omnibench.methods.uncertainty import (
     EXACT_FIT_PX,
     UncertaintyUnavailable,
     count_params,
+    held_names,
     heldout_intrinsics_trace,
     linearise,
     projection_covariance,
@@ -150,7 +151,7 @@ def evaluate(method, train_obs, heldout_obs, equivalent: dict, rays: dict | None
     row["rmse_train_px"] = rmse_px(e_train)
     row["train_invalid_frac"] = n_train_invalid / max(len(e_train), 1)
     heldout_poses = _heldout_metrics(row, cal, heldout_obs, rays, maps)
-    fixed = _fixed_names(method)
+    fixed = held_names(method)
     row["n_params"] = count_params(cal, fixed)
     row["corners_train"] = int(np.count_nonzero(np.isfinite(e_train)))
     sigma_axis = noise_px / np.sqrt(2.0) if noise_px is not None and np.isfinite(noise_px) else float("nan")
@@ -181,13 +182,6 @@ def evaluate(method, train_obs, heldout_obs, equivalent: dict, rays: dict | None
 def _ratio(measured: float, expected: float) -> float:
     """``measured / expected``; NaN where the expectation is unknown or about 0 (exact observations)."""
     return float(measured / expected) if np.isfinite(expected) and expected > EXACT_FIT_PX else float("nan")
-
-
-def _fixed_names(method) -> tuple[str, ...]:
-    """The parameters ``method`` holds (:func:`~omnibench.methods.uncertainty.held_names`)."""
-    from omnibench.methods.uncertainty import held_names
-
-    return held_names(method)
 
 
 def _uncertainty_grid(train_obs, rays: dict | None, step: float) -> np.ndarray:

@@ -45,6 +45,13 @@ from .uncertainty import free_mask, held_names
 OTHER_STARTS = {"scaramuzza": "scaramuzza-2006", "ucm-tilt-brown": "gasparini-2009",
                 "hyperbolic-noncentral": "jeng-tsai-2008"}
 _MIN_POINTS = 6
+
+
+def default_start(model: str) -> str:
+    """The corner-based method a ``photometric-<model>`` starts from unless told: ``ba-<model>`` or
+    :data:`OTHER_STARTS`."""
+    return OTHER_STARTS.get(model, f"ba-{model}")
+
 #: a view's region: the hull of its corners on the board dilated by this many point spacings (a chessboard's outer
 #: squares reach one spacing beyond its corners; partial views keep some way from what they do not show)
 REGION_MARGIN = 1.25
@@ -94,7 +101,7 @@ class Photometric(Method):
     def __init__(self, start: str | None = None, start_options: dict | None = None, perturb_focal: float = 0.0,
                  perturb_centre_px: float = 0.0, gamma: float = 2.2, fit_gamma: bool = True,
                  fit_vignetting: bool = True, levels: list | None = None):
-        self.start = start or OTHER_STARTS.get(self.model, f"ba-{self.model}")
+        self.start = start or default_start(self.model)
         if self.start not in METHODS:
             raise ConfigError(f"start {self.start!r} is not a method; valid: {', '.join(METHODS.names())}", "start")
         self.start_method = build_method(METHODS.get(self.start), {"kind": self.start, **(start_options or {})})
@@ -197,7 +204,7 @@ def _register(model: str):
     cls = type(f"Photometric_{model.replace('-', '_')}", (Photometric,), {
         "name": f"photometric-{model}", "model": model,
         "description": f"omnibench photometric: inverse rendering of the {model} model from a corner-based start "
-                       f"(default {OTHER_STARTS.get(model, f'ba-{model}')})",
+                       f"(default {default_start(model)})",
         "__doc__": f"Photometric refinement of the {model} model.",
     })
     METHODS.add(cls.name, cls)
@@ -206,7 +213,7 @@ def _register(model: str):
 
 PHOTOMETRIC_MODELS = [m for m in MODELS.names() if MODELS.get(m).central or m == "hyperbolic-noncentral"]
 for _model in PHOTOMETRIC_MODELS:
-    if OTHER_STARTS.get(_model, f"ba-{_model}") in METHODS:
+    if default_start(_model) in METHODS:
         _register(_model)
 
-__all__ = ["Photometric", "PHOTOMETRIC_MODELS", "read_image"]
+__all__ = ["Photometric", "PHOTOMETRIC_MODELS", "default_start", "read_image"]

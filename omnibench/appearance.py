@@ -36,6 +36,13 @@ import numpy as np
 APPEARANCE_FILE = "target_appearance.npz"
 
 
+def cell_size(cells: np.ndarray, extent) -> tuple[float, float]:
+    """``(du, dv)``: the side of one of ``cells (H, W)`` along target x and y over ``extent`` (metres)."""
+    x0, x1, y0, y1 = extent
+    H, W = np.shape(cells)
+    return (x1 - x0) / W, (y1 - y0) / H
+
+
 @dataclass(frozen=True)
 class TargetAppearance:
     """The printed board: ``cells (H, W)`` in [0, 1] and their ``extent (x0, x1, y0, y1)`` (metres)."""
@@ -51,9 +58,7 @@ class TargetAppearance:
     @property
     def cell_size(self) -> tuple[float, float]:
         """``(du, dv)``: a cell's side along target x and y (metres)."""
-        x0, x1, y0, y1 = self.extent
-        H, W = self.cells.shape
-        return (x1 - x0) / W, (y1 - y0) / H
+        return cell_size(self.cells, self.extent)
 
     def save(self, folder) -> Path:
         """Write the cells into ``folder / APPEARANCE_FILE`` (8-bit shades, extent in metres)."""

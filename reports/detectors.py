@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from . import html as H
-from .tables import to_markdown
+from .tables import number, read_stage, to_markdown
 
 HEAD = "Detectors by incidence angle"
 READING = ("Every detector variant ran on the same renders (per rig, one seed: the same poses for targets of one "
@@ -28,13 +28,6 @@ READING = ("Every detector variant ran on the same renders (per rig, one seed: t
            "rig). `yield`: found / visible corners; RMS, p95 and max: the found corners' Euclidean errors "
            "against q_true; `wrong`: detections that are no true corner (mis-decoded or spurious). Base "
            "level: blur {blur} px, noise x{noise}.")
-
-
-def _num(x) -> float:
-    try:
-        return float(x)
-    except (TypeError, ValueError):
-        return math.nan
 
 
 def _bins_in_order(df) -> list[str]:
@@ -61,9 +54,9 @@ def base_table(df):
     return pd.DataFrame({
         "rig": b["rig"], "target": b["target"], "detector": b["detector"], "angle (deg)": b["angle_bin"],
         "found / visible": [f"{int(f)}/{int(v)}" for f, v in zip(b["corners_found"], b["corners_visible"])],
-        "yield %": [100 * _num(y) for y in b["yield"]],
-        "RMS px": [_num(x) for x in b["rms_px"]], "p95 px": [_num(x) for x in b["p95_px"]],
-        "max px": [_num(x) for x in b["max_px"]], "bias px": [_num(x) for x in b["bias_px"]],
+        "yield %": [100 * number(y) for y in b["yield"]],
+        "RMS px": [number(x) for x in b["rms_px"]], "p95 px": [number(x) for x in b["p95_px"]],
+        "max px": [number(x) for x in b["max_px"]], "bias px": [number(x) for x in b["bias_px"]],
         "wrong": [int(x) for x in b["corners_wrong"]],
     }).reset_index(drop=True)
 
@@ -79,9 +72,9 @@ def winners(df) -> list[tuple[str, str, str, str, float, float]]:
             s = g[(g["angle_bin"].astype(str) == label) & (g["corners_visible"] > 0)]
             if s.empty:
                 continue
-            y = np.array([_num(v) for v in s["yield"]])
-            r = np.array([_num(v) for v in s["rms_px"]])
-            w = np.array([_num(v) for v in s["corners_wrong"]]) if "corners_wrong" in s else np.zeros(len(s))
+            y = np.array([number(v) for v in s["yield"]])
+            r = np.array([number(v) for v in s["rms_px"]])
+            w = np.array([number(v) for v in s["corners_wrong"]]) if "corners_wrong" in s else np.zeros(len(s))
             key = sorted(range(len(s)), key=lambda i: (-np.nan_to_num(y[i], nan=-1), np.nan_to_num(w[i], nan=0.0),
                                                        r[i] if np.isfinite(r[i]) else math.inf))
             i = key[0]
@@ -102,7 +95,7 @@ def winners_line(df) -> str:
 
 
 def _bin_centre(lo, hi) -> float:
-    lo, hi = _num(lo), _num(hi)
+    lo, hi = number(lo), number(hi)
     return lo + 5.0 if not np.isfinite(hi) else (lo + hi) / 2
 
 
@@ -148,7 +141,7 @@ def angle_figures(df, fig_dir: Path, slug) -> list[tuple[Path, str]]:
             g = b[b["rig"] == rig]
             for (target, det), s in g.groupby(["target", "detector"], sort=True):
                 x = [_bin_centre(lo, hi) for lo, hi in zip(s["angle_lo_deg"], s["angle_hi_deg"])]
-                y = [scale * _num(v) for v in s[col]]
+                y = [scale * number(v) for v in s[col]]
                 order = np.argsort(x)
                 ax.plot(np.array(x)[order], np.array(y)[order], ms=4, mfc="none", lw=1.2,
                         **styles[(str(target), str(det))])
@@ -173,7 +166,7 @@ def sweep_figures(df, fig_dir: Path, slug) -> list[tuple[Path, str]]:
     base = a[a["base"].astype(str).isin(["True", "true", "1"])]
     if a.empty or base.empty:
         return []
-    b_blur, b_noise = _num(base["blur_px"].iloc[0]), _num(base["noise"].iloc[0])
+    b_blur, b_noise = number(base["blur_px"].iloc[0]), number(base["noise"].iloc[0])
     plt = _plt()
     rigs = list(dict.fromkeys(a["rig"]))
     styles = line_styles(df)
@@ -216,36 +209,33 @@ def real_table(real):
         "dataset": real["dataset"], "detector": real["detector"],
         "views found": [f"{int(a)}/{int(b)}" for a, b in zip(real["views_found"], real["views"])],
         "corners found": [f"{int(a)}/{int(b)}" for a, b in zip(real["corners_found"], real["corners_reference"])],
-        "corner share %": [100 * _num(x) for x in real["corner_share"]],
-        "RMS px": [_num(x) for x in real["rms_px"]], "p95 px": [_num(x) for x in real["p95_px"]],
-        "max px": [_num(x) for x in real["max_px"]], "reference": real["reference"],
+        "corner share %": [100 * number(x) for x in real["corner_share"]],
+        "RMS px": [number(x) for x in real["rms_px"]], "p95 px": [number(x) for x in real["p95_px"]],
+        "max px": [number(x) for x in real["max_px"]], "reference": real["reference"],
     })
 
 
 def detectors_section(results_dir, fig_dir: Path, slug) -> tuple[list[str], str, list[tuple[Path, str]]] | None:
     """Markdown lines, HTML and the figures of ``results_dir/detectors.csv``; None when there is none."""
-    import pandas as pd
-
-    path = Path(results_dir) / "detectors.csv"
-    if not path.is_file():
+    df = read_stage(results_dir, "detectors.csv")
+    if df is None:
         return None
-    df = pd.read_csv(path)
     if df.empty:
-        note = "The detector benchmark ran but measured nothing (no rig, target or detector; see the log)."
-        return [note, ""], f"<p>{H.html.escape(note)}</p>", []
+        return H.note_section("The detector benchmark ran but measured nothing (no rig, target or detector; see "
+                              "the log).")
     fig_dir = Path(fig_dir)
     fig_dir.mkdir(parents=True, exist_ok=True)
     t = base_table(df)
     line = winners_line(df)
     base = df[df["base"].astype(str).isin(["True", "true", "1"])]
-    reading = READING.format(blur=f"{_num(base['blur_px'].iloc[0]):g}" if len(base) else "?",
-                             noise=f"{_num(base['noise'].iloc[0]):g}" if len(base) else "?")
+    reading = READING.format(blur=f"{number(base['blur_px'].iloc[0]):g}" if len(base) else "?",
+                             noise=f"{number(base['noise'].iloc[0]):g}" if len(base) else "?")
     figs = angle_figures(df, fig_dir, slug) + sweep_figures(df, fig_dir, slug)
     md = [line, "", to_markdown(t), "", reading, ""]
     html = f"<p>{H.html.escape(line)}</p>" + H.table_html(t) + f"<p>{H.html.escape(reading)}</p>"
-    real_path = Path(results_dir) / "detectors_real.csv"
-    if real_path.is_file():
-        rt = real_table(pd.read_csv(real_path))
+    real = read_stage(results_dir, "detectors_real.csv")
+    if real is not None:
+        rt = real_table(real)
         note = ("Real sets: the share of views where each detector found corners and of the reference corners "
                 "(the toolbox's, `reference`) it found within 3 px, with their distance to the reference.")
         md += [note, "", to_markdown(rt), ""]

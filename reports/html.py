@@ -43,6 +43,11 @@ dl.definitions{font-size:12px;display:grid;grid-template-columns:max-content aut
 dl.definitions dt{font-weight:600}dl.definitions dd{margin:0}"""
 
 
+def note_section(note: str) -> tuple[list[str], str, list]:
+    """A report section that is only a note: its Markdown lines, HTML and (no) figures."""
+    return [note, ""], f"<p>{html.escape(note)}</p>", []
+
+
 def table_html(t, status_col: str | None = None) -> str:
     cols = list(t.columns)
     out = ["<table><thead><tr>" + "".join(f"<th>{html.escape(str(c))}</th>" for c in cols) + "</tr></thead><tbody>"]

@@ -18,7 +18,7 @@ import numpy as np
 
 from . import html as H
 from .figures import _gridded, _plt, _save
-from .tables import to_markdown
+from .tables import number, read_stage, to_markdown
 
 #: the issue's target for the median ratio
 TARGET = (0.8, 1.25)
@@ -32,31 +32,23 @@ READING = ("`uncertainty_ratio`: per grid pixel, the empirical worst-direction 1
            "spread (the ratio target applies to those pairs).")
 
 
-def _num(x) -> float:
-    try:
-        x = float(x)
-    except (TypeError, ValueError):
-        return math.nan
-    return x
-
-
 def summary_table(mc):
     """The displayed table of ``montecarlo.csv`` rows: model x rig, ratio (p05-p95), spreads, bias, seeds."""
     import pandas as pd
 
     def rng(r):
-        a, b = _num(r["uncertainty_ratio_p05"]), _num(r["uncertainty_ratio_p95"])
+        a, b = number(r["uncertainty_ratio_p05"]), number(r["uncertainty_ratio_p95"])
         return "-" if not (np.isfinite(a) and np.isfinite(b)) else f"{a:.3g}-{b:.3g}"
 
     return pd.DataFrame({
         "model": mc["model"], "method": mc["method"], "rig": mc["rig"],
-        "uncertainty_ratio": [_num(x) for x in mc["uncertainty_ratio"]],
+        "uncertainty_ratio": [number(x) for x in mc["uncertainty_ratio"]],
         "ratio p05-p95": [rng(r) for _, r in mc.iterrows()],
-        "sigma_predicted_px": [_num(x) for x in mc["sigma_predicted_px"]],
-        "sigma_empirical_px": [_num(x) for x in mc["sigma_empirical_px"]],
-        "bias_px": [_num(x) for x in mc["bias_px"]],
+        "sigma_predicted_px": [number(x) for x in mc["sigma_predicted_px"]],
+        "sigma_empirical_px": [number(x) for x in mc["sigma_empirical_px"]],
+        "bias_px": [number(x) for x in mc["bias_px"]],
         "represents": ["-" if str(x) in ("", "nan", "None", "<NA>") else str(x) for x in mc["represents"]],
-        "seeds ok": [f"{int(_num(a))}/{int(_num(b))}" if np.isfinite(_num(b)) else "-"
+        "seeds ok": [f"{int(number(a))}/{int(number(b))}" if np.isfinite(number(b)) else "-"
                      for a, b in zip(mc["seeds_ok"], mc["seeds"])],
         "note": ["" if str(x) in ("nan", "None") else str(x) for x in mc["note"]],
     })
@@ -64,7 +56,7 @@ def summary_table(mc):
 
 def target_line(mc) -> str:
     """How many pairs have a median ratio within :data:`TARGET`, overall and among those that represent the rig."""
-    ratio = np.array([_num(x) for x in mc["uncertainty_ratio"]])
+    ratio = np.array([number(x) for x in mc["uncertainty_ratio"]])
     rep = np.array([str(x) == "True" for x in mc["represents"]])
     inside = np.isfinite(ratio) & (ratio >= TARGET[0]) & (ratio <= TARGET[1])
     measured = int(np.isfinite(ratio).sum())
@@ -117,15 +109,11 @@ def ratio_maps_figure(folder: Path, fig_dir: Path, slug):
 
 def montecarlo_section(results_dir, fig_dir: Path, slug) -> tuple[list[str], str, list[tuple[Path, str]]] | None:
     """Markdown lines, HTML and the figures of ``results_dir/montecarlo.csv``; None when there is none."""
-    import pandas as pd
-
-    path = Path(results_dir) / "montecarlo.csv"
-    if not path.is_file():
+    mc = read_stage(results_dir, "montecarlo.csv")
+    if mc is None:
         return None
-    mc = pd.read_csv(path)
     if mc.empty:
-        note = "The Monte-Carlo stage ran but produced no rig x method pair."
-        return [note, ""], f"<p>{H.html.escape(note)}</p>", []
+        return H.note_section("The Monte-Carlo stage ran but produced no rig x method pair.")
     t = summary_table(mc)
     line = target_line(mc)
     fig = ratio_maps_figure(Path(results_dir) / "montecarlo", fig_dir, slug)

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from . import html as H
-from .tables import obs_labels, to_markdown
+from .tables import main_rows, number, obs_labels, to_markdown
 
 HEAD = "Photometric calibration"
 
@@ -76,16 +76,9 @@ def _info(s) -> dict:
     return d if isinstance(d, dict) else {}
 
 
-def _num(x) -> float:
-    try:
-        return float(x)
-    except (TypeError, ValueError):
-        return math.nan
-
-
 def _mean(values) -> float:
     """The mean of the finite values; NaN when there is none."""
-    x = np.array([_num(v) for v in values], dtype=float)
+    x = np.array([number(v) for v in values], dtype=float)
     x = x[np.isfinite(x)]
     return float(x.mean()) if x.size else math.nan
 
@@ -120,8 +113,8 @@ def photometric_methods(df) -> dict[str, dict]:
         d = _info(info)
         if d.get("start_method"):
             out[str(method)] = {"start_method": str(d["start_method"]),
-                                "perturb_focal": _num(d.get("perturb_focal", 0.0)) or 0.0,
-                                "perturb_centre_px": _num(d.get("perturb_centre_px", 0.0)) or 0.0}
+                                "perturb_focal": number(d.get("perturb_focal", 0.0)) or 0.0,
+                                "perturb_centre_px": number(d.get("perturb_centre_px", 0.0)) or 0.0}
     return out
 
 
@@ -156,10 +149,6 @@ def pairs(df):
     return out
 
 
-def _main(df):
-    return df[df["split"] == "main"] if "split" in df.columns else df
-
-
 def _group_cols(df) -> list[str]:
     return [c for c in GROUP_KEYS if c in df.columns]
 
@@ -168,8 +157,8 @@ def real_rigs(df) -> set[str]:
     """Rigs without true rays: no row with a finite ``ray_angle_error_deg`` and no ``rig_fov_deg`` (real sets)."""
     out = set()
     for rig, g in df.groupby("rig", sort=False):
-        ray = np.array([_num(v) for v in g["ray_angle_error_deg"]]) if "ray_angle_error_deg" in g else np.array([])
-        fov = np.array([_num(v) for v in g["rig_fov_deg"]]) if "rig_fov_deg" in g else np.array([])
+        ray = np.array([number(v) for v in g["ray_angle_error_deg"]]) if "ray_angle_error_deg" in g else np.array([])
+        fov = np.array([number(v) for v in g["rig_fov_deg"]]) if "rig_fov_deg" in g else np.array([])
         if not np.isfinite(ray).any() and not np.isfinite(fov).any():
             out.add(str(rig))
     return out
@@ -182,7 +171,7 @@ def best_corner_based(df, photometric: set[str]) -> dict[tuple, tuple[str, float
     out = {}
     if "ray_angle_error_deg" not in df.columns:
         return out
-    d = _main(df)
+    d = main_rows(df)
     d = d[(d["status"] == "ok") & ~d["method"].astype(str).isin(photometric)]
     cols = _group_cols(d)
     for key, g in d.groupby(cols, sort=False, dropna=False):
@@ -198,7 +187,7 @@ def best_corner_based(df, photometric: set[str]) -> dict[tuple, tuple[str, float
 
 
 def _col(df, i, col) -> float:
-    return _num(df.at[i, col]) if col in df.columns and i is not None else math.nan
+    return number(df.at[i, col]) if col in df.columns and i is not None else math.nan
 
 
 def _compared(df, p):
@@ -247,7 +236,7 @@ def _photometric_rms(df, i) -> float:
     v = _col(df, i, "photometric_rms")
     if np.isfinite(v):
         return v
-    return _num(_info(df.at[i, "info"]).get("photometric_rms")) if "info" in df.columns else math.nan
+    return number(_info(df.at[i, "info"]).get("photometric_rms")) if "info" in df.columns else math.nan
 
 
 def start_table(df, p=None, best=None):
@@ -330,7 +319,7 @@ def _params(df, i) -> dict:
     if i is None or "params" not in df.columns:
         return {}
     d = _info(df.at[i, "params"])
-    return {k: _num(v) for k, v in d.items()}
+    return {k: number(v) for k, v in d.items()}
 
 
 def _param_differences(a: dict, b: dict) -> tuple[float, float, str]:

@@ -7,6 +7,7 @@ tables are written as Markdown (for report.md), CSV and LaTeX (booktabs).
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -55,6 +56,22 @@ def fmt(x) -> str:
             return f"{x:.2e}"
         return f"{x:.4g}"
     return str(x)
+
+
+def number(x) -> float:
+    """``x`` as a float, NaN where it is none (None, a string, a missing cell)."""
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def read_stage(results_dir, name: str):
+    """A stage's own table ``results_dir/name`` (CSV, as a DataFrame), None when the stage did not run."""
+    import pandas as pd
+
+    path = Path(results_dir) / name
+    return pd.read_csv(path) if path.is_file() else None
 
 
 def main_rows(df):

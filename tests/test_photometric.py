@@ -23,7 +23,7 @@ from omnibench.methods.models import MODELS
 from omnibench.methods.photo.fit import PhotometricFit, ViewData
 from omnibench.methods.photo.image_model import Board, board_points, predict
 from omnibench.methods.photo.texture import WINDOW_SIGMAS, blurred, window_cells
-from omnibench.methods.photometric import OTHER_STARTS, PHOTOMETRIC_MODELS
+from omnibench.methods.photometric import PHOTOMETRIC_MODELS, default_start
 from omnibench.methods.synthetic import EXAMPLE_DISTANCE_M, EXAMPLE_IMAGE_SIZE, example_observations, spread_poses
 from omnibench.renderers.targets import load_target, printed_appearance
 from omnibench.so3 import rotvec_to_matrix
@@ -415,7 +415,7 @@ FAMILY = sorted(n for n in METHODS.names() if n.startswith("photometric-"))
 def test_the_family_covers_every_model_with_a_start():
     central = [m for m in MODELS.names() if MODELS.get(m).central]
     assert set(central) <= set(PHOTOMETRIC_MODELS) and "hyperbolic-noncentral" in PHOTOMETRIC_MODELS
-    expected = sorted(f"photometric-{m}" for m in PHOTOMETRIC_MODELS if OTHER_STARTS.get(m, f"ba-{m}") in METHODS)
+    expected = sorted(f"photometric-{m}" for m in PHOTOMETRIC_MODELS if default_start(m) in METHODS)
     assert FAMILY == expected and "photometric-double-sphere" in FAMILY
     for name in FAMILY:
         cls = METHODS.get(name)
@@ -427,7 +427,7 @@ def test_the_family_covers_every_model_with_a_start():
 def test_family_skips_points_mode(name):
     method = build_method(METHODS.get(name), {"kind": name})
     model = name[len("photometric-"):]
-    assert method.start == OTHER_STARTS.get(model, f"ba-{model}")
+    assert method.start == default_start(model)
     reason = method.skip({"planar_target": True})
     assert reason and "images" in reason
 

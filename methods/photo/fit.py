@@ -33,7 +33,7 @@ import numpy as np
 
 from omnibench.so3 import rotvec_to_matrix
 
-from .image_model import PIXEL_BOX_VAR, Board, N_NUISANCES, predict
+from .image_model import PIXEL_BOX_VAR, Board, N_NUISANCES, blur_variance, predict
 from .texture import window_cells
 
 #: per-pixel edge strength (shade per pixel) above which a full-resolution pixel is kept
@@ -227,23 +227,24 @@ class PhotometricFit:
         self.info["boards"] = list(self.view_board)
         return moved
 
-    def _scale(self, st, pix, extra_var, K=None):
-        """The residuals' scale (:func:`robust_scale`) over the valid pixels of ``pix`` at ``st``."""
-        res = [r[P.valid] for P, r in self._residuals(st, pix, extra_var, K)]
-        return robust_scale(np.concatenate(res) if res else np.zeros(1)) + 1e-6
-
     def _residuals(self, st, pix, extra_var, K=None):
         """``[(Prediction, residuals)]`` per view of ``pix`` at ``st`` (no Jacobians)."""
         return [self._eval(st, i, q, obs, extra_var, K, jac=False, foot=foot) for i, (q, obs, foot) in enumerate(pix)]
 
-    def _trim(self, st, pix, extra_var, limit):
-        """``pix`` without the pixels whose residual exceeds ``limit``, and how many left."""
-        out, n = [], 0
-        for (q, obs, foot), (P, r) in zip(pix, self._residuals(st, pix, extra_var)):
+    def _trim(self, st, pix, extra_var):
+        """``(pix, trimmed, scale)``: ``pix`` without the pixels whose residual at ``st`` exceeds
+        :data:`OUTLIER_SCALES` times the residuals' scale (:func:`robust_scale` over the valid pixels), how many
+        left, and the scale of those kept; one evaluation serves both scales."""
+        res = self._residuals(st, pix, extra_var)
+        valid = [r[P.valid] for P, r in res]
+        limit = OUTLIER_SCALES * (robust_scale(np.concatenate(valid) if valid else np.zeros(1)) + 1e-6)
+        out, kept, n = [], [], 0
+        for (q, obs, foot), (P, r) in zip(pix, res):
             keep = ~P.valid | (np.abs(r) <= limit)
             n += int((~keep).sum())
             out.append((q[keep], obs[keep], foot[keep]))
-        return out, n
+            kept.append(r[keep & P.valid])
+        return out, n, robust_scale(np.concatenate(kept) if kept else np.zeros(1)) + 1e-6
 
     def _normal_equations(self, st, pix, extra_var, K, c):
         nf = int(self.free.sum()) + int(self.fit_glob.sum())
@@ -323,8 +324,7 @@ class PhotometricFit:
             st = self.state
             # the robust scale at the level's start; pixels that see something else (an occluder, the mirror's
             # rim, a hidden part of a partial view) leave the level: residuals beyond OUTLIER_SCALES times it
-            pix, trimmed = self._trim(st, pix, extra_var, OUTLIER_SCALES * self._scale(st, pix, extra_var))
-            scale = self._scale(st, pix, extra_var)
+            pix, trimmed, scale = self._trim(st, pix, extra_var)
             c = HUBER_K * scale
             self._extra_w = [scale / sigma for _, sigma in self.extra]
             K = self._window(st, pix, extra_var)
@@ -362,7 +362,7 @@ class PhotometricFit:
     def _window(self, st, pix, extra_var):
         """The texture window (cells) for this level's blurs: the pixels' board-frame blur in cells."""
         du, dv = self.board.cell_size
-        sig = [np.sqrt(np.maximum(st.nuis[i, 0] + PIXEL_BOX_VAR, 0.01) + extra_var) * np.max(foot / [du, dv], axis=1)
+        sig = [np.sqrt(blur_variance(st.nuis[i, 0], extra_var)) * np.max(foot / [du, dv], axis=1)
                for i, (q, obs, foot) in enumerate(pix) if len(q)]
         return window_cells(np.concatenate(sig) if sig else np.ones(1))
 

@@ -33,6 +33,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from omnibench.appearance import cell_size
+
 from .texture import blurred, window_cells
 
 N_NUISANCES = 5
@@ -59,9 +61,7 @@ class Board:
     @property
     def cell_size(self) -> tuple[float, float]:
         """``(du, dv)``: a cell's side along target x and y (metres)."""
-        x0, x1, y0, y1 = self.extent
-        H, W = self.cells.shape
-        return (x1 - x0) / W, (y1 - y0) / H
+        return cell_size(self.cells, self.extent)
 
     @property
     def size(self) -> float:
@@ -106,6 +106,12 @@ class Prediction:
     J_glob: np.ndarray | None = None   # (N, 2)
 
 
+def blur_variance(beta: float, extra_var: float) -> float:
+    """The blur's variance in pixels^2: the view's ``beta`` with the pixel's box (at least 0.01 together) and
+    the level's ``extra_var``."""
+    return max(beta + PIXEL_BOX_VAR, 0.01) + extra_var
+
+
 def vignetting(q, image_size, k):
     """``(V, rho^2)`` of the cos^4 law ``(1 + k rho^2)^-2`` at pixels ``q``."""
     W, H = image_size
@@ -139,7 +145,7 @@ def predict(model, params, T, nuis, glob, q, board: Board, image_size, extra_var
     A = np.where(valid[:, None, None], A, 0.0)
     beta, g0, gu, gv, off = nuis
     k_vig, gamma = glob
-    s_tot = max(beta + PIXEL_BOX_VAR, 0.01) + extra_var
+    s_tot = blur_variance(beta, extra_var)
     if footprint is None:
         c00 = A[:, 0, 0] ** 2 + A[:, 0, 1] ** 2
         c11 = A[:, 1, 0] ** 2 + A[:, 1, 1] ** 2

@@ -18,6 +18,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.special import ndtr
 
+from omnibench.appearance import cell_size
+
 _INV_SQRT_2PI = 1.0 / np.sqrt(2.0 * np.pi)
 #: the window covers the blur out to this many standard deviations on each side (the coverage test
 #: asks tails below 1e-4, 3.7 sigmas)
@@ -60,9 +62,9 @@ def blurred(cells: np.ndarray, extent, a, b, sx, sy, K: int, derivatives: bool =
     false where the window of ``K`` cells cannot hold the blur or leaves the board (the value is then
     unusable).
     """
-    x0, x1, y0, y1 = extent
+    x0, _, y0, _ = extent
     H, W = cells.shape
-    du, dv = (x1 - x0) / W, (y1 - y0) / H
+    du, dv = cell_size(cells, extent)
     ix, wx, wx_a, wx_s, cov_x = _weights(np.asarray(a, float), np.asarray(sx, float), x0, du, W, K)
     iy, wy, wy_b, wy_s, cov_y = _weights(np.asarray(b, float), np.asarray(sy, float), y0, dv, H, K)
     P = cells[iy[:, :, None], ix[:, None, :]]  # (N, K rows, K cols)

@@ -57,10 +57,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import DETECTORS
 from .aprilgrid_grid import complete_from_grid, tag_corner_ids  # noqa: F401  (tag_corner_ids: re-exported)
 from .tag_junctions import crop_around, refine_junctions, saddle_refined
-from .variants import variant
+from .variants import register_coded
 
 
 def detector_parameters(border_bits: int = 2, refine: str = "subpix"):
@@ -325,22 +324,7 @@ def detect_aprilgrid_points(gray: np.ndarray, target: dict, saddle: bool = True,
     return out
 
 
-@DETECTORS.register("aprilgrid")
-def detect_aprilgrid_target(gray: np.ndarray, target: dict, real: bool = False) -> np.ndarray | None:
-    """An ``aprilgrid`` target's points, in point order (see :mod:`omnibench.detect.base`)."""
-    return detect_aprilgrid_points(gray, target, saddle=True)
-
-
-detect_aprilgrid_target.ordered = True
-
-
-@variant("opencv-aprilgrid", ("aprilgrid",), ordered=True,
-         description="OpenCV aruco, AprilTag 36h11, its own CORNER_REFINE_SUBPIX corners only")
-def _opencv_aprilgrid(gray, target):
-    return detect_aprilgrid_points(gray, target, saddle=False)
-
-
-@variant("omnibench-aprilgrid", ("aprilgrid",), ordered=True,
-         description="omnibench's aprilgrid detector: OpenCV aruco tags, corners refined by the saddle fit")
-def _omnibench_aprilgrid(gray, target):
-    return detect_aprilgrid_points(gray, target, saddle=True)
+register_coded("aprilgrid", detect_aprilgrid_points,
+               opencv_description="OpenCV aruco, AprilTag 36h11, its own CORNER_REFINE_SUBPIX corners only",
+               omnibench_description="omnibench's aprilgrid detector: OpenCV aruco tags, corners refined by the "
+                                     "saddle fit")

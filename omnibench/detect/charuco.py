@@ -16,9 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import DETECTORS
 from .tag_junctions import refine_junctions
-from .variants import variant
+from .variants import register_coded
 
 
 def _board(target: dict):
@@ -79,22 +78,6 @@ def detect_charuco_points(gray: np.ndarray, target: dict, saddle: bool = True,
     return out
 
 
-@DETECTORS.register("charuco")
-def detect_charuco_target(gray: np.ndarray, target: dict, real: bool = False) -> np.ndarray | None:
-    """A ``charuco`` target's corners, in point order (see :mod:`omnibench.detect.base`)."""
-    return detect_charuco_points(gray, target, saddle=True)
-
-
-detect_charuco_target.ordered = True
-
-
-@variant("opencv-charuco", ("charuco",), ordered=True,
-         description="OpenCV's CharucoDetector: its own corner interpolation and refinement")
-def _opencv_charuco(gray, target):
-    return detect_charuco_points(gray, target, saddle=False)
-
-
-@variant("omnibench-charuco", ("charuco",), ordered=True,
-         description="the same markers and corners, each refined by omnibench's saddle fit")
-def _omnibench_charuco(gray, target):
-    return detect_charuco_points(gray, target, saddle=True)
+register_coded("charuco", detect_charuco_points,
+               opencv_description="OpenCV's CharucoDetector: its own corner interpolation and refinement",
+               omnibench_description="the same markers and corners, each refined by omnibench's saddle fit")

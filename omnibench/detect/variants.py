@@ -25,6 +25,8 @@ import numpy as np
 
 from omnibench.registry import Registry
 
+from .base import DETECTORS
+
 
 @dataclass(frozen=True)
 class DetectorVariant:
@@ -45,6 +47,24 @@ def variant(name: str, kinds: tuple[str, ...], ordered: bool, description: str):
         CORNER_DETECTORS.add(name, DetectorVariant(name, tuple(kinds), fn, ordered, description))
         return fn
     return deco
+
+
+def register_coded(kind: str, detect_points, opencv_description: str, omnibench_description: str) -> None:
+    """A coded target kind's detectors from one ``detect_points(gray, target, saddle) -> (N, 2) | None`` (one row
+    per target point, in point order): the observer's (``DETECTORS[kind]``, ordered, corners refined by the
+    saddle fit) and the benchmark's two variants, ``opencv-<kind>`` (the library's own corners, ``saddle=False``)
+    and ``omnibench-<kind>`` (``saddle=True``)."""
+
+    def observer_detector(gray: np.ndarray, target: dict, real: bool = False) -> np.ndarray | None:
+        return detect_points(gray, target, saddle=True)
+
+    observer_detector.__doc__ = f"A ``{kind}`` target's points, in point order (see :mod:`omnibench.detect.base`)."
+    observer_detector.ordered = True
+    DETECTORS.register(kind)(observer_detector)
+    for name, saddle, description in ((f"opencv-{kind}", False, opencv_description),
+                                      (f"omnibench-{kind}", True, omnibench_description)):
+        variant(name, (kind,), ordered=True, description=description)(
+            lambda gray, target, saddle=saddle: detect_points(gray, target, saddle=saddle))
 
 
 def detectors_for(kind: str) -> list[DetectorVariant]:
